@@ -1,0 +1,1 @@
+"""Configurations users copy and edit (shipped with the package for `strainwatch demo`)."""

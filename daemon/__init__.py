@@ -1,0 +1,1 @@
+"""The strainwatch daemon: config, threads and queues, sinks, replay, command line."""

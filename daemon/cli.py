@@ -1,0 +1,28 @@
+"""The `strainwatch` command line."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: Sub-command modules under daemon.commands, in the order `--help` lists them.
+COMMANDS = ["demo", "run", "replay", "analyze", "calibrate", "targets"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="strainwatch",
+        description="Live non-contact strain measurement: camera + load cell -> Rerun + MCAP.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMANDS:
+        importlib.import_module(f"daemon.commands.{name}").register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

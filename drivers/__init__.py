@@ -1,0 +1,1 @@
+"""strainwatch device drivers (cameras, load sources, triggers) and their simulated twins."""

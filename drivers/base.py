@@ -1,0 +1,127 @@
+"""What every device driver is: a small class with idempotent open/close, a context manager, and
+one ``read(timeout)`` that returns an item, or None when nothing arrived in time.
+
+Drivers stamp every item on the host's monotonic clock (``time.monotonic()``, CLOCK_MONOTONIC) at
+the moment it arrived, and keep the device's own time beside it when the device sends one.
+"""
+from __future__ import annotations
+
+import abc
+import threading
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+class DeviceError(Exception):
+    """A device could not do what was asked."""
+
+
+class DeviceTimeout(DeviceError, TimeoutError):
+    """A device did not answer in time."""
+
+
+class DeviceDisconnected(DeviceError, ConnectionError):
+    """A device went away (unplugged, port closed, process died)."""
+
+
+class EndOfStream(DeviceError, EOFError):
+    """A finite source (a recording, the end of a simulated test) has delivered everything."""
+
+
+class DeviceConfigError(DeviceError, ValueError):
+    """A device URL or option is wrong; the message says what to write instead."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One camera frame.
+
+    ``host_time`` is CLOCK_MONOTONIC seconds at exposure (or at arrival when the device gives no
+    better stamp); ``device_time`` is the device's own clock (for the simulated rig: test time, s).
+    ``encoded`` optionally carries the original compressed bytes (JPEG/PNG) and their format, so
+    sinks need not re-encode an image that arrived compressed.
+    """
+
+    index: int
+    host_time: float
+    image: np.ndarray
+    device_time: float | None = None
+    encoded: bytes | None = None
+    encoded_format: str | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class LoadSample:
+    """One reading of a load source: load in newtons, crosshead position in millimetres."""
+
+    host_time: float
+    load_n: float
+    position_mm: float | None = None
+    device_time: float | None = None
+    raw: str = ""
+
+
+class Device(abc.ABC):
+    """Base of all drivers: idempotent ``open``/``close`` and a context manager.
+
+    Subclasses implement ``_do_open`` and ``_do_close``; the base guarantees each runs once per
+    open/close cycle even when called repeatedly or from several threads.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.RLock()
+        self._is_open = False
+
+    @property
+    def is_open(self) -> bool:
+        return self._is_open
+
+    def open(self) -> None:
+        with self._lock:
+            if not self._is_open:
+                self._do_open()
+                self._is_open = True
+
+    def close(self) -> None:
+        with self._lock:
+            if self._is_open:
+                self._is_open = False
+                self._do_close()
+
+    def __enter__(self):
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def describe(self) -> dict[str, Any]:
+        """A JSON-able description of the device and its settings (recorded with every run)."""
+        return {"driver": type(self).__name__}
+
+    @abc.abstractmethod
+    def _do_open(self) -> None: ...
+
+    @abc.abstractmethod
+    def _do_close(self) -> None: ...
+
+
+class Camera(Device):
+    """A source of frames. ``read`` returns a Frame, None on timeout, or raises EndOfStream."""
+
+    @abc.abstractmethod
+    def read(self, timeout: float = 1.0) -> Frame | None: ...
+
+
+class LoadSource(Device):
+    """A source of load samples. ``read`` returns a LoadSample, None on timeout, or raises."""
+
+    @abc.abstractmethod
+    def read(self, timeout: float = 1.0) -> LoadSample | None: ...
+
+    def events(self) -> list[tuple[float, str, str]]:
+        """Drain ``(host_time, kind, text)`` events (garbage lines, reconnects) since the last call."""
+        return []

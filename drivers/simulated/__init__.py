@@ -1,0 +1,1 @@
+"""Simulated twins of the lab devices, driven by one seeded test model."""
