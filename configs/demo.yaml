@@ -1,0 +1,36 @@
+# strainwatch demo: a simulated tensile test of an aluminium 6061-O dog-bone (ASTM E8 sheet type),
+# no hardware needed. Copy this file and edit it for a real test (see configs/README.md).
+
+camera:
+  # The simulated camera: 1280 x 800 at 10 frames per second, sensor noise 2 grey levels.
+  # mode=fast warps a supersampled speckle texture (live); mode=exact renders the analytic speckle.
+  url: sim://tensile?fps=10&mode=fast&noise=2
+
+load:
+  # The simulated UTM streams load and crosshead position at 50 Hz over a real pseudo-terminal.
+  url: sim://utm
+  rate_hz: 50
+
+simulation:
+  seed: 1
+  speed: 5.0        # test seconds per wall second: the 300 s test takes about a minute
+  model: {}         # override TensileTestModel fields here, e.g. {uts_mpa: 130.0}
+
+tracking:
+  # Reference-image pixels; 0.08 mm/px, so this is the standard 50 mm gauge length (625 px).
+  extensometer:
+    point_a: [287.5, 400.0]
+    point_b: [912.5, 400.0]
+    subset_size: 51
+  grid:
+    roi: [270, 340, 930, 460]   # inside the parallel section
+    step: 60
+    subset_size: 31
+  search_radius: 40
+
+recording:
+  image_format: png   # lossless, so the log can be re-analysed exactly
+
+display:
+  jpeg_quality: 75
+  grid_arrow_scale: 1.0

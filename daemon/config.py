@@ -1,0 +1,148 @@
+"""The run configuration: validated models that forbid unknown keys.
+
+A config is a YAML file (see ``configs/``). Every problem in it is reported at once, each with its
+key path, e.g. ``tracking.extensometer.point_a: Field required``.
+"""
+from __future__ import annotations
+
+import importlib.resources
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+
+class ConfigError(ValueError):
+    """The configuration file is missing, unreadable or invalid; the message lists every problem."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class CameraConfig(_Strict):
+    #: The backend is chosen by the URL: sim://tensile?fps=10&mode=fast, file:///path/to/images?pace=fast
+    url: str = Field(description="camera URL, e.g. sim://tensile or file:///data/run1")
+
+
+class LoadConfig(_Strict):
+    #: sim://utm for the simulated machine, or a serial port / pyserial URL (/dev/ttyUSB0, socket://...).
+    url: str | None = Field(default=None, description="load source URL; omit to run without load")
+    baudrate: int = Field(default=115200, gt=0)
+    profile: str = Field(default="strainwatch-sim", description="line profile of the device")
+    rate_hz: float = Field(default=50.0, gt=0, le=2000, description="simulated UTM only")
+    garbage_rate: float = Field(default=0.0, ge=0, le=1, description="simulated UTM only")
+
+
+class SimulationConfig(_Strict):
+    """The simulated rig behind sim:// devices: one seeded tensile test model and one test clock."""
+
+    seed: int = 0
+    speed: float = Field(default=5.0, gt=0, le=1000, description="test seconds per wall second")
+    model: dict = Field(default_factory=dict, description="TensileTestModel fields to override")
+
+
+class ExtensometerConfig(_Strict):
+    """A two-point virtual extensometer, in reference-image pixels."""
+
+    point_a: tuple[float, float]
+    point_b: tuple[float, float]
+    subset_size: int = Field(default=51, ge=11, le=301)
+
+    @model_validator(mode="after")
+    def _distinct(self):
+        if self.point_a == self.point_b:
+            raise ValueError("point_a and point_b are the same point; give two points a gauge length apart")
+        return self
+
+
+class GridConfig(_Strict):
+    """A coarse grid of tracked points inside ``roi`` = [x_min, y_min, x_max, y_max] px."""
+
+    roi: tuple[float, float, float, float]
+    step: int = Field(default=80, ge=5)
+    subset_size: int = Field(default=31, ge=11, le=301)
+
+    @field_validator("roi")
+    @classmethod
+    def _ordered(cls, roi):
+        if roi[2] <= roi[0] or roi[3] <= roi[1]:
+            raise ValueError(f"roi {list(roi)} must be [x_min, y_min, x_max, y_max] with max > min")
+        return roi
+
+
+class TrackingConfig(_Strict):
+    extensometer: ExtensometerConfig | None = None
+    grid: GridConfig | None = None
+    search_radius: int = Field(default=40, ge=2, le=400)
+    shape_function: Literal["affine", "quadratic"] = "affine"
+
+
+class RecordingConfig(_Strict):
+    #: png is lossless (right for re-analysis); jpeg is smaller but biases DIC re-analysis.
+    image_format: Literal["png", "jpeg"] = "png"
+    jpeg_quality: int = Field(default=95, ge=10, le=100)
+    chunk_size: int = Field(default=4 * 1024 * 1024, ge=64 * 1024)
+
+
+class DisplayConfig(_Strict):
+    #: The live view gets JPEG frames (small, fast); the MCAP keeps the lossless original.
+    jpeg_quality: int = Field(default=75, ge=10, le=100)
+    grid_arrow_scale: float = Field(default=1.0, gt=0, description="displacement arrow magnification")
+
+
+class RunConfig(_Strict):
+    camera: CameraConfig
+    load: LoadConfig = LoadConfig()
+    simulation: SimulationConfig = SimulationConfig()
+    tracking: TrackingConfig = TrackingConfig()
+    recording: RecordingConfig = RecordingConfig()
+    display: DisplayConfig = DisplayConfig()
+    max_frames: int | None = Field(default=None, ge=1, description="stop after this many frames")
+
+    @property
+    def uses_simulation(self) -> bool:
+        return self.camera.url.startswith("sim://") or (self.load.url or "").startswith("sim://")
+
+
+def _format_errors(err: ValidationError) -> str:
+    lines = []
+    for e in err.errors():
+        path = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key (check its spelling and indentation)"
+        lines.append(f"  {path}: {msg}")
+    return "\n".join(lines)
+
+
+def parse_config(data: dict, *, source: str = "<config>") -> RunConfig:
+    """Validate a config mapping; raise :class:`ConfigError` listing every problem with its key path."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: the top level must be a mapping of sections (camera:, load:, ...)")
+    try:
+        return RunConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(f"{source}: {err.error_count()} problem(s):\n{_format_errors(err)}") from None
+
+
+def load_config(path: str | Path) -> RunConfig:
+    """Read and validate a YAML config file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path} does not exist; copy one from configs/ and edit it") from None
+    except OSError as err:
+        raise ConfigError(f"cannot read config file {path}: {err}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path} is not valid YAML: {err}") from None
+    return parse_config(data, source=str(path))
+
+
+def bundled_config_path(name: str) -> Path:
+    """Path of a config shipped with strainwatch (``configs/NAME.yaml``)."""
+    return Path(str(importlib.resources.files("configs") / f"{name}.yaml"))

@@ -1,0 +1,100 @@
+"""What the Rerun viewer shows, live and on replay. This code never knows which sink is active.
+
+Entities
+--------
+``camera/image``          the frame (JPEG for the view; the MCAP keeps the lossless frame)
+``camera/points``         tracked points, coloured by status; ``camera/displacement`` arrows
+``camera/extensometer``   the extensometer line with its current strain
+``plots/load``, ``plots/strain``, ``plots/crosshead``   time series
+``load_strain``           the load-strain curve (x: strain %, y: load kN; drawn upward)
+``events``                start, stop, faults
+
+Timelines: ``frame`` (frame index) and ``test_time`` (seconds since the run started, host clock).
+"""
+from __future__ import annotations
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+_STATUS_COLOURS = np.array([[40, 200, 80], [230, 160, 20], [220, 40, 40], [120, 120, 120]],
+                           dtype=np.uint8)  # CONVERGED, DIVERGED, LOST, MASKED
+
+
+def blueprint() -> rrb.Blueprint:
+    """The default layout: camera on the left, curves on the right."""
+    everything = rrb.VisibleTimeRange(
+        "test_time", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(name="Specimen", origin="/camera"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="Load (N)", origin="/plots/load"),
+                rrb.TimeSeriesView(name="Extensometer strain (%)", origin="/plots/strain"),
+                rrb.TimeSeriesView(name="Crosshead (mm)", origin="/plots/crosshead"),
+                rrb.Spatial2DView(name="Load (kN, up) vs strain (%)", origin="/load_strain",
+                                  time_ranges=[everything]),
+            ),
+            column_shares=[3, 2],
+        ),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"),
+    )
+
+
+class LiveView:
+    """Logs one run to a Rerun recording stream (viewer, file or web: decided elsewhere)."""
+
+    def __init__(self, rec: rr.RecordingStream, *, arrow_scale: float = 1.0) -> None:
+        self.rec = rec
+        self.arrow_scale = arrow_scale
+        self.rec.log("plots/load", rr.SeriesLines(names="load", colors=[[230, 120, 30]]), static=True)
+        self.rec.log("plots/strain", rr.SeriesLines(names="extensometer", colors=[[40, 140, 230]]),
+                     static=True)
+        self.rec.log("plots/crosshead", rr.SeriesLines(names="crosshead", colors=[[150, 150, 150]]),
+                     static=True)
+
+    def _at(self, *, test_time: float, frame: int | None = None) -> None:
+        self.rec.reset_time()
+        self.rec.set_time("test_time", duration=test_time)
+        if frame is not None:
+            self.rec.set_time("frame", sequence=frame)
+
+    def event(self, test_time: float, kind: str, text: str) -> None:
+        self._at(test_time=test_time)
+        level = "ERROR" if kind in ("error", "fault") else ("WARN" if kind == "warning" else "INFO")
+        self.rec.log("events", rr.TextLog(f"{kind}: {text}", level=level))
+
+    def load(self, test_time: float, load_n: float, position_mm: float | None) -> None:
+        self._at(test_time=test_time)
+        self.rec.log("plots/load", rr.Scalars(load_n))
+        if position_mm is not None:
+            self.rec.log("plots/crosshead", rr.Scalars(position_mm))
+
+    def frame(self, *, frame: int, test_time: float, jpeg: bytes | None, points: np.ndarray,
+              u: np.ndarray, v: np.ndarray, status: np.ndarray, extensometer: dict | None,
+              load_n: float | None) -> None:
+        """Log one analysed frame: image, points, arrows, extensometer, strain and load-strain."""
+        self._at(test_time=test_time, frame=frame)
+        if jpeg is not None:
+            self.rec.log("camera/image", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
+        if len(points):
+            current = points + np.column_stack([u, v])
+            ok = np.isfinite(current).all(axis=1)
+            colours = _STATUS_COLOURS[np.clip(status.astype(int), 0, len(_STATUS_COLOURS) - 1)]
+            self.rec.log("camera/points", rr.Points2D(np.where(ok[:, None], current, points),
+                                                      colors=colours, radii=3.0))
+            disp = np.column_stack([u, v])[ok] * self.arrow_scale
+            self.rec.log("camera/displacement", rr.Arrows2D(origins=points[ok], vectors=disp,
+                                                            colors=[[255, 220, 0]]))
+        if extensometer is not None:
+            a, b = np.asarray(extensometer["current_a"]), np.asarray(extensometer["current_b"])
+            strain = extensometer["strain"]
+            label = "lost" if strain is None else f"{100 * strain:.3f} %"
+            self.rec.log("camera/extensometer", rr.LineStrips2D([[a, b]], colors=[[40, 140, 230]],
+                                                                radii=2.0, labels=[label]))
+            if strain is not None:
+                self.rec.log("plots/strain", rr.Scalars(100.0 * strain))
+                if load_n is not None:
+                    self.rec.log("load_strain", rr.Points2D([[100.0 * strain, -load_n / 1000.0]],
+                                                            radii=0.08, colors=[[230, 120, 30]]))

@@ -1,0 +1,127 @@
+"""The MCAP recording of a run: one channel per stream, log time on the host clock.
+
+Channels
+--------
+``/camera/image``  foxglove.CompressedImage (protobuf) — every frame, PNG (lossless) or JPEG.
+``/load``          JSON — every raw load sample: host_time (receipt), sync_time (device clock mapped
+                   onto the host clock, or the receipt stamp), device_time, load_n, position_mm, raw.
+``/results``       JSON — per analysed frame: load at the frame, extensometer, tracked points.
+``/events``        JSON — start, stop, faults, with their source.
+
+Log times are host CLOCK_MONOTONIC stamps shifted by one fixed offset to the Unix epoch (measured
+once when the file is opened and stored in the metadata ``strainwatch.clock``), so viewers show
+wall-clock dates while the order and spacing of all streams stays that of the monotonic clock.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import register_schema
+
+IMAGE_TOPIC = "/camera/image"
+LOAD_TOPIC = "/load"
+RESULTS_TOPIC = "/results"
+EVENTS_TOPIC = "/events"
+
+_LOAD_SCHEMA = {
+    "type": "object", "title": "strainwatch.LoadSample",
+    "properties": {"host_time": {"type": "number"}, "sync_time": {"type": "number"},
+                   "device_time": {"type": ["number", "null"]},
+                   "load_n": {"type": "number"}, "position_mm": {"type": ["number", "null"]},
+                   "raw": {"type": "string"}},
+}
+_RESULT_SCHEMA = {
+    "type": "object", "title": "strainwatch.FrameResult",
+    "properties": {"frame": {"type": "integer"}, "host_time": {"type": "number"},
+                   "test_time": {"type": "number"}, "load_n": {"type": ["number", "null"]},
+                   "extensometer": {"type": ["object", "null"]}, "points": {"type": "object"}},
+}
+_EVENT_SCHEMA = {
+    "type": "object", "title": "strainwatch.Event",
+    "properties": {"host_time": {"type": "number"}, "kind": {"type": "string"},
+                   "source": {"type": "string"}, "text": {"type": "string"}},
+}
+
+
+class McapRecorder:
+    """Writes one run to an MCAP file. Not thread-safe: one writer thread owns it."""
+
+    def __init__(self, path: str | Path, *, chunk_size: int = 4 * 1024 * 1024) -> None:
+        self.path = Path(path)
+        self._file = open(self.path, "wb")
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library="strainwatch")
+        self.clock_offset_s = time.time() - time.monotonic()
+        self._writer.add_metadata("strainwatch.clock", {
+            "monotonic_to_unix_offset_s": repr(self.clock_offset_s),
+            "note": "log_time = (host CLOCK_MONOTONIC + offset) * 1e9"})
+        image_schema = register_schema(self._writer, CompressedImage)
+        self._image_ch = self._writer.register_channel(IMAGE_TOPIC, "protobuf", image_schema)
+        self._json_ch = {}
+        for topic, schema in ((LOAD_TOPIC, _LOAD_SCHEMA), (RESULTS_TOPIC, _RESULT_SCHEMA),
+                              (EVENTS_TOPIC, _EVENT_SCHEMA)):
+            sid = self._writer.register_schema(schema["title"], "jsonschema",
+                                               json.dumps(schema).encode())
+            self._json_ch[topic] = self._writer.register_channel(topic, "json", sid)
+        self._seq: dict[int, int] = {}
+        self.counts = {IMAGE_TOPIC: 0, LOAD_TOPIC: 0, RESULTS_TOPIC: 0, EVENTS_TOPIC: 0}
+        self._closed = False
+
+    def _log_ns(self, host_time: float) -> int:
+        return int(round((host_time + self.clock_offset_s) * 1e9))
+
+    def _add(self, channel: int, topic: str, host_time: float, data: bytes) -> None:
+        seq = self._seq.get(channel, 0)
+        self._seq[channel] = seq + 1
+        t = self._log_ns(host_time)
+        self._writer.add_message(channel_id=channel, log_time=t, publish_time=t, data=data,
+                                 sequence=seq)
+        self.counts[topic] += 1
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._writer.add_metadata(name, {k: str(v) for k, v in data.items()})
+
+    def write_image(self, host_time: float, encoded: bytes, fmt: str, *, frame_id: str = "camera") -> None:
+        msg = CompressedImage(frame_id=frame_id, data=encoded, format=fmt)
+        ns = self._log_ns(host_time)
+        msg.timestamp.seconds, msg.timestamp.nanos = divmod(ns, 1_000_000_000)
+        self._add(self._image_ch, IMAGE_TOPIC, host_time, msg.SerializeToString())
+
+    def write_json(self, topic: str, host_time: float, payload: dict[str, Any]) -> None:
+        self._add(self._json_ch[topic], topic, host_time,
+                  json.dumps(payload, separators=(",", ":"), allow_nan=False).encode())
+
+    def close(self) -> None:
+        """Finish the file: write the summary and index, then close it. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
+
+
+def read_messages(path: str | Path, topics: list[str] | None = None) -> Iterator[tuple[str, int, Any]]:
+    """Yield ``(topic, log_time_ns, decoded)`` from a strainwatch MCAP, in log-time order.
+
+    JSON channels decode to dicts; ``/camera/image`` to a foxglove CompressedImage message.
+    """
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
+            if channel.message_encoding == "json":
+                yield channel.topic, message.log_time, json.loads(message.data)
+            elif schema is not None and schema.name == "foxglove.CompressedImage":
+                img = CompressedImage()
+                img.ParseFromString(message.data)
+                yield channel.topic, message.log_time, img
+            else:
+                yield channel.topic, message.log_time, message.data

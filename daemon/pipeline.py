@@ -1,0 +1,331 @@
+"""One run of the daemon: capture, load reader, tracker and sinks, joined by bounded queues.
+
+::
+
+    camera --capture--> record queue ----------------------> recorder (MCAP, every frame)
+                   \\--> latest-frame slot --tracker--> record queue, view queue --> Rerun
+    load source --load reader--> load history (interpolation) + record queue + view queue
+
+Capture never waits on analysis: the tracker takes the newest frame and counts the frames it
+skipped; every frame still goes to the MCAP. The supervisor (``Run.run``) watches every thread: a
+thread that fails stops the run cleanly with the error printed and logged as an event.
+"""
+from __future__ import annotations
+
+import dataclasses
+import queue
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import cv2
+import numpy as np
+
+from daemon.clock_sync import DeviceClock
+from daemon.config import RunConfig
+from daemon.live_view import LiveView
+from daemon.load_history import LoadHistory
+from daemon.mcap_log import EVENTS_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, McapRecorder
+from daemon.measurement import FrameMeasurement, Measurement
+from daemon.workers import END, LatestSlot, Worker, put_or_count
+from drivers.base import Camera, EndOfStream, Frame, LoadSource
+
+
+@dataclass
+class RunSummary:
+    mcap_path: Path
+    frames_captured: int = 0
+    frames_recorded: int = 0
+    frames_analysed: int = 0
+    frames_skipped_by_analysis: int = 0
+    load_samples: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+    wall_s: float = 0.0
+    stop_reason: str = ""
+    error: str | None = None
+    last_strain: float | None = None
+
+
+def encode_image(image: np.ndarray, fmt: str, *, jpeg_quality: int = 95) -> bytes:
+    """PNG (lossless, 8 or 16 bit) or JPEG bytes of a grey image."""
+    if fmt == "png":
+        ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    else:
+        img8 = image if image.dtype == np.uint8 else (image >> 8).astype(np.uint8)
+        ok, buf = cv2.imencode(".jpg", img8, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+    if not ok:
+        raise RuntimeError(f"OpenCV could not encode a {image.dtype} {image.shape} image as {fmt}")
+    return buf.tobytes()
+
+
+class Run:
+    """Runs one test from open devices to a finalised MCAP (and whatever Rerun sink ``rec`` has)."""
+
+    def __init__(self, config: RunConfig, *, camera: Camera, load_source: LoadSource | None,
+                 mcap_path: Path, rec=None, max_frames: int | None = None,
+                 metadata: dict[str, dict[str, str]] | None = None,
+                 progress: Callable[[str], None] | None = None, progress_every_s: float = 2.0,
+                 t_start: float | None = None):
+        self.config = config
+        self.camera = camera
+        self.load_source = load_source
+        self.max_frames = max_frames if max_frames is not None else config.max_frames
+        self.view = LiveView(rec, arrow_scale=config.display.grid_arrow_scale) if rec is not None else None
+        self.summary = RunSummary(mcap_path=Path(mcap_path))
+        self.recorder = McapRecorder(mcap_path, chunk_size=config.recording.chunk_size)
+        for name, data in (metadata or {}).items():
+            self.recorder.add_metadata(name, data)
+        self.progress = progress or (lambda line: print(line, file=sys.stderr, flush=True))
+        self.progress_every_s = progress_every_s
+        self.history = LoadHistory()
+        self.device_clock = DeviceClock()
+        self.measurement = Measurement(config.tracking)
+        self.stop_event = threading.Event()
+        self._record_q: queue.Queue = queue.Queue(maxsize=20_000)
+        self._view_q: queue.Queue = queue.Queue(maxsize=64)
+        self._slot = LatestSlot()
+        self._capture_done = threading.Event()
+        self._load_stop = threading.Event()
+        self._failed: list[Worker] = []
+        #: host time of test time 0 on the viewer's timeline: when the run was set up
+        self.t_start = time.monotonic() if t_start is None else t_start
+        self._last = {"strain": None, "load": None}
+
+    # --- helpers --------------------------------------------------------------------------
+    def test_time(self, host_time: float) -> float:
+        return host_time - self.t_start
+
+    def _fail(self, worker: Worker) -> None:
+        self._failed.append(worker)
+        self.stop_event.set()
+
+    def event(self, kind: str, source: str, text: str, host_time: float | None = None) -> None:
+        t = time.monotonic() if host_time is None else host_time
+        item = {"host_time": t, "kind": kind, "source": source, "text": text}
+        # events are rare and precious: wait for room rather than drop one
+        put_or_count(self._record_q, ("event", item), self.summary.dropped, "events", timeout=5.0)
+        put_or_count(self._view_q, ("event", item), self.summary.dropped, "view")
+
+    # --- threads --------------------------------------------------------------------------
+    def _capture(self) -> None:
+        try:
+            while not self.stop_event.is_set():
+                try:
+                    frame = self.camera.read(timeout=0.25)
+                except EndOfStream:
+                    self.summary.stop_reason = "end of the recorded or simulated test"
+                    self.stop_event.set()
+                    break
+                if frame is None:
+                    continue
+                self.summary.frames_captured += 1
+                # Every frame is recorded; a full record queue means the disk cannot keep up.
+                if not put_or_count(self._record_q, ("frame", frame), self.summary.dropped,
+                                    "frames_not_recorded", timeout=1.0):
+                    self.event("fault", "recorder", f"frame {frame.index} dropped: disk too slow")
+                self._slot.put(frame)
+                if self.max_frames is not None and self.summary.frames_captured >= self.max_frames:
+                    self.summary.stop_reason = f"{self.max_frames} frames captured"
+                    self.stop_event.set()
+        finally:
+            self._slot.close()
+            self._capture_done.set()
+
+    def _load_reader(self) -> None:
+        src = self.load_source
+        assert src is not None
+        while True:
+            # After the stop, keep draining until the source has nothing more: no sample lost.
+            stopping = self._load_stop.is_set()
+            sample = src.read(timeout=0.0 if stopping else 0.2)
+            for t, kind, text in src.events():
+                self.event(kind, "load", text, host_time=t)
+            if sample is None:
+                if stopping:
+                    return
+                continue
+            sync_time = sample.host_time
+            if sample.device_time is not None:
+                # The device's own clock, mapped onto ours, beats the receipt stamp (which carries
+                # transmission and scheduling delays); never later than the receipt, though.
+                self.device_clock.add(sample.device_time, sample.host_time)
+                mapped = self.device_clock.host_time(sample.device_time)
+                if mapped is not None:
+                    sync_time = min(mapped, sample.host_time)
+            synced = dataclasses.replace(sample, host_time=sync_time)
+            self.history.append(synced)
+            self.summary.load_samples += 1
+            self._last["load"] = sample.load_n
+            put_or_count(self._record_q, ("load", (sample, sync_time)), self.summary.dropped,
+                         "load_samples", timeout=1.0)
+            put_or_count(self._view_q, ("load", synced), self.summary.dropped, "view")
+
+    def _tracker(self) -> None:
+        while True:
+            frame = self._slot.get(timeout=0.25)
+            if frame is END:
+                return
+            if frame is None:
+                continue
+            if self.load_source is not None:
+                # The load at the frame needs the sample after it; it arrives within ~1/rate.
+                self.history.wait_beyond(frame.host_time, timeout=0.5)
+            result = self.measurement.measure(frame, self.history.at(frame.host_time),
+                                              test_time=self.test_time(frame.host_time))
+            self.summary.frames_analysed += 1
+            if result.extensometer is not None:
+                self._last["strain"] = result.extensometer["strain"]
+            put_or_count(self._record_q, ("result", result), self.summary.dropped, "results",
+                         timeout=1.0)
+            put_or_count(self._view_q, ("result", (frame, result)), self.summary.dropped, "view")
+
+    def _record(self) -> None:
+        rec, cfg = self.recorder, self.config.recording
+        while True:
+            item = self._record_q.get()
+            if item is END:
+                return
+            kind, obj = item
+            if kind == "frame":
+                f: Frame = obj
+                data, fmt = f.encoded, f.encoded_format
+                if data is None or (fmt == "jpeg") != (cfg.image_format == "jpeg"):
+                    data, fmt = encode_image(f.image, cfg.image_format,
+                                             jpeg_quality=cfg.jpeg_quality), cfg.image_format
+                rec.write_image(f.host_time, data, fmt)
+                self.summary.frames_recorded += 1
+            elif kind == "load":
+                s, sync_time = obj
+                rec.write_json(LOAD_TOPIC, s.host_time, {
+                    "host_time": s.host_time, "sync_time": sync_time, "device_time": s.device_time,
+                    "load_n": s.load_n, "position_mm": s.position_mm, "raw": s.raw})
+            elif kind == "result":
+                r: FrameMeasurement = obj
+                rec.write_json(RESULTS_TOPIC, r.host_time, r.to_json())
+            elif kind == "event":
+                rec.write_json(EVENTS_TOPIC, obj["host_time"], obj)
+
+    def _show(self) -> None:
+        view, jq = self.view, self.config.display.jpeg_quality
+        while True:
+            item = self._view_q.get()
+            if item is END:
+                return
+            kind, obj = item
+            if kind == "load":
+                view.load(self.test_time(obj.host_time), obj.load_n, obj.position_mm)
+            elif kind == "event":
+                view.event(self.test_time(obj["host_time"]), obj["kind"], obj["text"])
+            elif kind == "result":
+                frame, r = obj
+                view.frame(frame=r.frame, test_time=r.test_time,
+                           jpeg=encode_image(frame.image, "jpeg", jpeg_quality=jq),
+                           points=r.points, u=r.u, v=r.v, status=r.status,
+                           extensometer=r.extensometer, load_n=r.load_n)
+
+    # --- supervisor -----------------------------------------------------------------------
+    def run(self) -> RunSummary:
+        self.event("start", "daemon", "run started")
+        workers = {"recorder": Worker("recorder", self._record, self._fail)}
+        if self.view is not None:
+            workers["view"] = Worker("view", self._show, self._fail)
+        workers["tracker"] = Worker("tracker", self._tracker, self._fail)
+        if self.load_source is not None:
+            workers["load"] = Worker("load", self._load_reader, self._fail)
+        workers["capture"] = Worker("capture", self._capture, self._fail)
+        for name, w in workers.items():
+            if name == "capture":
+                self._wait_for_load()
+            w.start()
+        last_report = time.monotonic()
+        try:
+            while not self.stop_event.wait(0.2):
+                if time.monotonic() - last_report >= self.progress_every_s:
+                    last_report = time.monotonic()
+                    self.progress(self.status_line())
+        except KeyboardInterrupt:
+            self.summary.stop_reason = "interrupted"
+        self.stop_event.set()
+        if self._failed:
+            w = self._failed[0]
+            self.summary.error = f"{w.name} thread failed: {type(w.error).__name__}: {w.error}"
+            self.summary.stop_reason = self.summary.stop_reason or "error"
+            print(f"strainwatch: {self.summary.error}\n{w.error_trace}", file=sys.stderr, flush=True)
+            self.event("error", w.name, self.summary.error)
+        self._shutdown(workers)
+        return self.summary
+
+    def _wait_for_load(self, timeout: float = 15.0) -> None:
+        """Start capturing once the load source talks, so the first frame has a load beside it."""
+        if self.load_source is None:
+            return
+        deadline = time.monotonic() + timeout
+        while self.history.latest_time is None and not self.stop_event.is_set():
+            if time.monotonic() > deadline:
+                self.event("warning", "load", f"no load sample within {timeout:.0f} s of opening the "
+                           "load source; recording frames anyway (check the port, baud rate, profile)")
+                return
+            time.sleep(0.02)
+
+    def stop(self, reason: str = "stop requested") -> None:
+        if not self.stop_event.is_set():
+            self.summary.stop_reason = self.summary.stop_reason or reason
+        self.stop_event.set()
+
+    def _shutdown(self, workers: dict[str, Worker]) -> None:
+        # Order matters: no frame, load or result that arrived may miss the recorder.
+        workers["capture"].join(timeout=10)
+        self._capture_done.wait(timeout=1)
+        workers["tracker"].join(timeout=30)
+        if "load" in workers:
+            self._load_stop.set()
+            workers["load"].join(timeout=10)
+        self.event("stop", "daemon", f"run stopped: {self.summary.stop_reason or 'stop requested'}")
+        self.summary.frames_skipped_by_analysis = self._slot.skipped
+        self.summary.last_strain = self._last["strain"]
+        self._record_q.put(END)
+        workers["recorder"].join()
+        try:
+            self.recorder.close()
+        finally:
+            if "view" in workers:
+                self._view_q.put(END)
+                workers["view"].join(timeout=30)
+            self.summary.wall_s = time.monotonic() - self.t_start
+            stuck = [n for n, w in workers.items() if w.is_alive()]
+            if stuck and self.summary.error is None:
+                self.summary.error = f"threads did not stop in time: {', '.join(stuck)}"
+
+    def status_line(self) -> str:
+        s = self.summary
+        strain = self._last["strain"]
+        load = self._last["load"]
+        parts = [f"t={time.monotonic() - self.t_start:6.1f}s", f"frames {s.frames_captured}",
+                 f"recorded {s.frames_recorded}", f"analysed {s.frames_analysed}",
+                 f"skipped {self._slot.skipped}", f"loads {s.load_samples}"]
+        if load is not None:
+            parts.append(f"load {load:9.1f} N")
+        if strain is not None:
+            parts.append(f"strain {100 * strain:7.3f} %")
+        if any(s.dropped.values()):
+            parts.append(f"dropped {s.dropped}")
+        return "  ".join(parts)
+
+
+def summary_text(s: RunSummary, extra: dict[str, Any] | None = None) -> str:
+    lines = [f"stopped: {s.stop_reason or 'stop requested'} after {s.wall_s:.1f} s",
+             f"frames: {s.frames_captured} captured, {s.frames_recorded} recorded, "
+             f"{s.frames_analysed} analysed ({s.frames_skipped_by_analysis} skipped by the analysis)",
+             f"load samples: {s.load_samples}"]
+    if any(s.dropped.values()):
+        lines.append(f"DROPPED: {s.dropped}")
+    if s.last_strain is not None:
+        lines.append(f"final extensometer strain: {100 * s.last_strain:.3f} %")
+    for k, v in (extra or {}).items():
+        lines.append(f"{k}: {v}")
+    if s.error:
+        lines.append(f"ERROR: {s.error}")
+    return "\n".join(lines)

@@ -1,0 +1,180 @@
+"""Set up one run from a config: devices, the Rerun sink, signal handling; then run it."""
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from datetime import datetime
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Literal
+
+import rerun as rr
+import yaml
+
+from daemon.config import RunConfig
+from daemon.live_view import blueprint
+from daemon.pipeline import Run, RunSummary, summary_text
+from drivers.base import DeviceError
+from drivers.registry import camera_model_overrides, open_camera, open_load_source
+
+Sink = Literal["viewer", "file", "serve"]
+
+
+def software_version() -> str:
+    try:
+        return version("strainwatch")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def new_output_dir(base: Path | None = None) -> Path:
+    base = Path.cwd() if base is None else base
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = base / f"strainwatch-run-{stamp}"
+    n = 1
+    while out.exists():
+        n += 1
+        out = base / f"strainwatch-run-{stamp}-{n}"
+    return out
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class ServedViewer:
+    process: subprocess.Popen
+    grpc_url: str
+    web_url: str
+
+
+def serve_web_viewer(*, grpc_port: int | None = None, web_port: int | None = None) -> ServedViewer:
+    """Start Rerun's gRPC server + web viewer bound to 127.0.0.1 only (the SDK helper binds all
+    interfaces), as a child process of ours."""
+    exe = shutil.which("rerun", path=str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""))
+    if exe is None:
+        raise RuntimeError("the Rerun viewer executable `rerun` was not found next to this Python "
+                           "or on PATH; reinstall rerun-sdk in this environment")
+    grpc_port = grpc_port or _free_port()
+    web_port = web_port or _free_port()
+    proc = subprocess.Popen([exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port),
+                             "--web-viewer-port", str(web_port)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    grpc_url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline:
+        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", grpc_port), 0.2):
+            break
+        if proc.poll() is not None:
+            raise RuntimeError(f"the Rerun web viewer exited at start (code {proc.returncode})")
+        time.sleep(0.1)
+    return ServedViewer(proc, grpc_url, f"http://127.0.0.1:{web_port}/?url={grpc_url}")
+
+
+def open_recording(sink: Sink, rrd_path: Path | None, *, application_id: str = "strainwatch"):
+    """A Rerun recording stream with its sink set up; returns (stream, served viewer or None)."""
+    rec = rr.RecordingStream(application_id)
+    served = None
+    bp = blueprint()
+    if sink == "file":
+        rec.save(rrd_path, default_blueprint=bp)
+    elif sink == "viewer":
+        os.environ["PATH"] = str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", "")
+        rec.spawn(default_blueprint=bp)
+    elif sink == "serve":
+        served = serve_web_viewer()
+        rec.connect_grpc(served.grpc_url, default_blueprint=bp)
+    else:
+        raise ValueError(f"unknown sink {sink!r}")
+    return rec, served
+
+
+def execute(config: RunConfig, *, out_dir: Path, sink: Sink, max_frames: int | None = None,
+            config_text: str | None = None) -> int:
+    """Run a test to the end (or until stopped); print where the files are. Returns an exit code."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    mcap_path, rrd_path = out_dir / "run.mcap", out_dir / "run.rrd"
+    t_start = time.monotonic()
+    rig = None
+    if config.uses_simulation:
+        from drivers.simulated.rig import SimulatedRig
+
+        overrides = {**config.simulation.model, **camera_model_overrides(config.camera.url)}
+        rig = SimulatedRig.start(seed=config.simulation.seed, speed=config.simulation.speed,
+                                 overrides=overrides)
+    camera = open_camera(config.camera.url, rig=rig)
+    load = None
+    if config.load.url:
+        load = open_load_source(config.load.url, baudrate=config.load.baudrate,
+                                profile=config.load.profile, rig=rig, rate_hz=config.load.rate_hz,
+                                garbage_rate=config.load.garbage_rate)
+    rec, served = open_recording(sink, rrd_path)
+    if served is not None:
+        print(f"Rerun web viewer: open {served.web_url}", flush=True)
+    summary: RunSummary | None = None
+    try:
+        with contextlib.ExitStack() as stack:
+            stack.enter_context(camera)
+            if load is not None:
+                stack.enter_context(load)
+            metadata = {
+                "strainwatch.run": {
+                    "software_version": software_version(),
+                    "started": datetime.now().astimezone().isoformat(),
+                    "config_yaml": config_text or yaml.safe_dump(config.model_dump(mode="json")),
+                },
+                "strainwatch.devices": {
+                    "camera": json.dumps(camera.describe(), default=str),
+                    "load": json.dumps(load.describe(), default=str) if load else "none",
+                },
+            }
+            if rig is not None:
+                metadata["strainwatch.simulation"] = {"rig": json.dumps(rig.describe())}
+            run = Run(config, camera=camera, load_source=load, mcap_path=mcap_path, rec=rec,
+                      max_frames=max_frames, metadata=metadata, t_start=t_start)
+            run.recorder.add_metadata("strainwatch.timeline", {"run_start_host_time": repr(run.t_start)})
+
+            def _stop(signum, _frame):
+                run.stop(f"signal {signal.Signals(signum).name}")
+
+            old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+            try:
+                summary = run.run()
+            finally:
+                for s, h in old.items():
+                    signal.signal(s, h)
+    except DeviceError as err:
+        print(f"strainwatch: device error: {err}", file=sys.stderr)
+        return 2
+    finally:
+        rec.flush(timeout_sec=30)
+        rec.disconnect()
+        if served is not None and summary is not None:
+            print(f"the web viewer keeps serving at {served.web_url}; press Ctrl+C to quit", flush=True)
+            with contextlib.suppress(KeyboardInterrupt):
+                served.process.wait()
+        if served is not None:
+            served.process.terminate()
+    files = {"MCAP log": mcap_path}
+    if sink == "file":
+        files["Rerun recording"] = rrd_path
+    print(summary_text(summary, {k: f"{v} ({v.stat().st_size / 1e6:.1f} MB)" for k, v in files.items()
+                                 if v.exists()}), flush=True)
+    if sink == "file":
+        print(f"view it with:  rerun {rrd_path}\nreplay the log: strainwatch replay {mcap_path}", flush=True)
+    return 1 if summary.error else 0

@@ -1,0 +1,85 @@
+"""Helpers for tests that run strainwatch and read back what it wrote (MCAP and .rrd)."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import yaml
+from mcap.reader import make_reader
+
+from daemon.config import bundled_config_path
+from daemon.mcap_log import read_messages
+from drivers.simulated.tensile import TensileTestModel
+
+
+def strainwatch(*args: str, timeout: float = 300, **kw) -> subprocess.CompletedProcess:
+    """Run the real command line in a child process."""
+    return subprocess.run([sys.executable, "-m", "daemon.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, **kw)
+
+
+def demo_config(tmp_path: Path, *, camera: str | None = None, speed: float | None = None,
+                grid: bool = True, **sections) -> Path:
+    """A copy of configs/demo.yaml with some settings changed."""
+    cfg = yaml.safe_load(bundled_config_path("demo").read_text())
+    if camera is not None:
+        cfg["camera"]["url"] = camera
+    if speed is not None:
+        cfg["simulation"]["speed"] = speed
+    if not grid:
+        cfg["tracking"].pop("grid")
+    for k, v in sections.items():
+        cfg.setdefault(k, {}).update(v)
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+class RunLog:
+    """Everything in one run.mcap, decoded."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            assert summary is not None, f"{path} has no summary: it was not finalised"
+            self.counts = {summary.channels[c].topic: n
+                           for c, n in summary.statistics.channel_message_counts.items()}
+            self.metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        self.messages: dict[str, list] = defaultdict(list)
+        self.log_times: dict[str, list[int]] = defaultdict(list)
+        for topic, t, msg in read_messages(path):
+            self.messages[topic].append(msg)
+            self.log_times[topic].append(t)
+
+    @property
+    def model(self) -> TensileTestModel:
+        rig = json.loads(self.metadata["strainwatch.simulation"]["rig"])
+        return TensileTestModel(**rig["model"])
+
+
+def rrd_columns(path: Path) -> dict[str, dict[str, list]]:
+    """Per entity path, every column of every chunk of a .rrd, concatenated (Rerun's own reader)."""
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    out: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    for chunk in RrdReader(str(path)).stream():
+        batch = chunk.to_record_batch()
+        for field, column in zip(batch.schema, batch.columns):
+            if pa.types.is_temporal(field.type):  # timelines as integer ns / sequence numbers
+                column = column.cast(pa.int64())
+            out[chunk.entity_path][field.name].extend(column.to_pylist())
+    return out
+
+
+def printed_count(text: str, prefix: str) -> int:
+    """The number after ``prefix`` in the run summary printed by strainwatch."""
+    for line in text.splitlines():
+        if prefix in line:
+            return int(line.split(prefix, 1)[1].split()[0].rstrip(","))
+    raise AssertionError(f"{prefix!r} not in output:\n{text}")

@@ -1,0 +1,177 @@
+"""The whole path, run as a user runs it: the demo headless, read back from MCAP and .rrd."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from daemon.mcap_log import EVENTS_TOPIC, IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC
+from rundata import RunLog, demo_config, printed_count, rrd_columns, strainwatch
+
+DEMO_FRAMES = 30
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    r = strainwatch("demo", "--headless", "--frames", str(DEMO_FRAMES), "--out", str(out))
+    assert r.returncode == 0, r.stdout + r.stderr
+    return out, r.stdout + r.stderr
+
+
+def test_demo_prints_where_the_files_are(demo_run):
+    out, text = demo_run
+    assert f"MCAP log: {out / 'run.mcap'}" in text
+    assert f"Rerun recording: {out / 'run.rrd'}" in text
+    assert f"stopped: {DEMO_FRAMES} frames captured" in text
+
+
+def test_mcap_has_every_channel_with_consistent_counts(demo_run):
+    out, text = demo_run
+    log = RunLog(out / "run.mcap")
+    assert set(log.counts) == {IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, EVENTS_TOPIC}
+    for topic, n in log.counts.items():  # the index agrees with what is actually in the file
+        assert len(log.messages[topic]) == n, topic
+    assert log.counts[IMAGE_TOPIC] == DEMO_FRAMES == printed_count(text, "frames: ")
+    assert log.counts[LOAD_TOPIC] == printed_count(text, "load samples: ")
+    assert log.counts[RESULTS_TOPIC] == printed_count(text, "recorded, ")
+    kinds = [e["kind"] for e in log.messages[EVENTS_TOPIC]]
+    assert kinds[0] == "start" and kinds[-1] == "stop"
+    # about 50 Hz of load over the run (first partial line and start-up aside)
+    run_s = (log.log_times[IMAGE_TOPIC][-1] - log.log_times[IMAGE_TOPIC][0]) / 1e9
+    assert log.counts[LOAD_TOPIC] >= 0.8 * 50 * run_s
+    assert "config_yaml" in log.metadata["strainwatch.run"]
+    assert "SimulatedCamera" in log.metadata["strainwatch.devices"]["camera"]
+
+
+def test_timestamps_are_monotonic(demo_run):
+    log = RunLog(demo_run[0] / "run.mcap")
+    for topic in (IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, EVENTS_TOPIC):
+        t = np.array(log.log_times[topic])
+        assert np.all(np.diff(t) >= 0), topic
+    host = np.array([s["host_time"] for s in log.messages[LOAD_TOPIC]])
+    assert np.all(np.diff(host) >= 0)  # lines read in one chunk share a receipt stamp
+    frames = [r["frame"] for r in log.messages[RESULTS_TOPIC]]
+    assert frames == sorted(frames) and len(set(frames)) == len(frames)
+
+
+def test_load_at_each_frame_matches_the_simulated_truth(demo_run):
+    log = RunLog(demo_run[0] / "run.mcap")
+    model = log.model
+    speed = json.loads(log.metadata["strainwatch.simulation"]["rig"])["clock"]["speed"]
+    first_load = log.messages[LOAD_TOPIC][0]["host_time"]
+    checked = 0
+    for r in log.messages[RESULTS_TOPIC]:
+        # a frame before the first load sample can only be extrapolated, and says so
+        if r["host_time"] <= first_load:
+            assert r["load_method"] == "extrapolated"
+            continue
+        assert r["load_method"] == "interpolated"
+        t = r["device_time"]
+        truth = float(model.load_n(t))
+        # The tolerance is a timing error of 5 ms at the load rate: the loads are placed on the host
+        # clock by the device-clock fit (a 35-byte line alone takes 3 ms at 115200 baud).
+        rate = abs(float(model.load_n(t + 0.05)) - float(model.load_n(t - 0.05))) / 0.1 * speed
+        assert abs(r["load_n"] - truth) <= 0.5 + 0.005 * rate, (r["frame"], r["load_n"], truth, rate)
+        checked += 1
+    assert checked >= len(log.messages[RESULTS_TOPIC]) - 1 >= DEMO_FRAMES // 2
+    # and the raw samples are the model's load at the device's own time, to the printed precision
+    for s in log.messages[LOAD_TOPIC][::25]:
+        assert abs(s["load_n"] - float(model.load_n(s["device_time"]))) < 2e-3
+
+
+def test_frames_decode_to_the_simulated_image_size(demo_run):
+    import cv2
+
+    log = RunLog(demo_run[0] / "run.mcap")
+    img = log.messages[IMAGE_TOPIC][-1]
+    assert img.format == "png"
+    a = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert a.shape == (800, 1280) and a.dtype == np.uint8
+    assert 60 < a[350:450, 300:900].mean() < 200  # the speckled gauge section, not the background
+
+
+def test_rrd_holds_the_values_that_were_measured(demo_run):
+    out, _ = demo_run
+    log = RunLog(out / "run.mcap")
+    rrd = rrd_columns(out / "run.rrd")
+    results = log.messages[RESULTS_TOPIC]
+    strain_mcap = {r["frame"]: 100 * r["extensometer"]["strain"] for r in results
+                   if r["extensometer"]["strain"] is not None}
+    strain = rrd["/plots/strain"]
+    strain_rrd = {f: s[0] for f, s in zip(strain["frame"], strain["Scalars:scalars"]) if f is not None}
+    assert strain_rrd.keys() == strain_mcap.keys()
+    for f, value in strain_mcap.items():
+        assert strain_rrd[f] == pytest.approx(value, abs=1e-9)
+    loads = [v[0] for v in rrd["/plots/load"]["Scalars:scalars"]]
+    assert len(loads) == log.counts[LOAD_TOPIC]
+    np.testing.assert_allclose(loads, [s["load_n"] for s in log.messages[LOAD_TOPIC]])
+    assert len(rrd["/camera/image"]["EncodedImage:blob"]) == len(results)
+    points = rrd["/camera/points"]["Points2D:positions"]
+    assert len(points) == len(results) and len(points[0]) == len(results[0]["points"]["x"])
+
+
+def test_replay_gives_the_same_recording(demo_run, tmp_path):
+    out, _ = demo_run
+    r = strainwatch("replay", str(out / "run.mcap"), "--save", str(tmp_path / "replay.rrd"))
+    assert r.returncode == 0, r.stdout + r.stderr
+    live, again = rrd_columns(out / "run.rrd"), rrd_columns(tmp_path / "replay.rrd")
+    for entity in ("/plots/strain", "/plots/load", "/camera/points"):
+        key = next(k for k in live[entity] if k.startswith(("Scalars", "Points2D:positions")))
+        a, b = again[entity][key], live[entity][key]
+        assert len(a) == len(b), entity
+        for x, y in zip(a, b):  # the MCAP keeps results to 1e-6 px
+            np.testing.assert_allclose(np.asarray(x, float), np.asarray(y, float), atol=2e-5,
+                                       rtol=1e-6, err_msg=entity)
+    assert again["/camera/image"]["frame"] == live["/camera/image"]["frame"]
+
+
+def test_replay_refuses_a_file_that_is_not_mcap(tmp_path):
+    bad = tmp_path / "garbage.mcap"
+    bad.write_bytes(os.urandom(5000))
+    r = strainwatch("replay", str(bad), "--save", str(tmp_path / "x.rrd"))
+    assert r.returncode == 2
+    assert "is not a readable MCAP file" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_sigterm_stops_cleanly_with_every_sample_recorded(tmp_path):
+    cfg = demo_config(tmp_path, grid=False)
+    proc = subprocess.Popen([sys.executable, "-m", "daemon.cli", "run", "-c", str(cfg),
+                             "--headless", "--out", str(tmp_path / "out")],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # wait for the first status line (a frame analysed), then stop it as a user would
+    lines = []
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        lines.append(line)
+        if "analysed" in line and "strain" in line:
+            break
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    rest, _ = proc.communicate(timeout=60)
+    text = "".join(lines) + rest
+    assert proc.returncode == 0, text
+    assert "stopped: signal SIGTERM" in text
+    log = RunLog(tmp_path / "out" / "run.mcap")
+    assert log.counts[IMAGE_TOPIC] == printed_count(text, "frames: ") > 10
+    assert log.counts[LOAD_TOPIC] == printed_count(text, "load samples: ") > 50
+    assert log.messages[EVENTS_TOPIC][-1]["text"] == "run stopped: signal SIGTERM"
+
+
+def test_a_bad_config_is_one_clear_error(tmp_path):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text("camera:\n  url: sim://tensile\n  colour: red\ntracking:\n  grid: {step: 2}\n")
+    r = strainwatch("run", "-c", str(cfg), "--headless", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2
+    assert "camera.colour: unknown key" in r.stderr
+    assert "tracking.grid.roi: Field required" in r.stderr
+    assert "tracking.grid.step: Input should be greater than or equal to 5" in r.stderr
+    assert "Traceback" not in r.stderr

@@ -1,0 +1,51 @@
+import threading
+import time
+
+import numpy as np
+
+from daemon.load_history import LoadHistory
+from drivers.base import LoadSample
+
+
+def _filled(times, loads, positions=None):
+    h = LoadHistory(capacity=16)
+    for i, (t, f) in enumerate(zip(times, loads)):
+        h.append(LoadSample(host_time=t, load_n=f,
+                            position_mm=None if positions is None else positions[i]))
+    return h
+
+
+def test_linear_interpolation_between_samples():
+    h = _filled([1.0, 1.02, 1.04], [100.0, 110.0, 130.0], [0.0, 0.5, 1.0])
+    r = h.at(1.03)
+    assert r.method == "interpolated"
+    assert r.load_n == 120.0
+    assert r.position_mm == 0.75
+    assert abs(r.gap_s - 0.01) < 1e-12
+
+
+def test_outside_the_stream_is_flagged_extrapolated():
+    h = _filled([1.0, 2.0], [5.0, 7.0])
+    before, after = h.at(0.5), h.at(3.0)
+    assert (before.method, before.load_n, before.gap_s) == ("extrapolated", 5.0, 0.5)
+    assert (after.method, after.load_n, after.gap_s) == ("extrapolated", 7.0, 1.0)
+    assert LoadHistory().at(1.0).method == "none"
+
+
+def test_ring_buffer_keeps_the_newest_samples_in_order():
+    t = np.arange(40) * 0.1
+    h = _filled(t, 10 * t)
+    r = h.at(3.55)  # only the last 16 samples (2.4 .. 3.9 s) are kept
+    assert abs(r.load_n - 35.5) < 1e-9
+    assert h.at(0.0).method == "extrapolated"
+    assert h.latest_time == t[-1]
+
+
+def test_wait_beyond_wakes_when_a_later_sample_arrives():
+    h = LoadHistory()
+    h.append(LoadSample(host_time=1.0, load_n=0.0))
+    assert not h.wait_beyond(2.0, timeout=0.01)
+    threading.Timer(0.05, lambda: h.append(LoadSample(host_time=2.5, load_n=1.0))).start()
+    t0 = time.monotonic()
+    assert h.wait_beyond(2.0, timeout=5.0)
+    assert time.monotonic() - t0 < 4.0
