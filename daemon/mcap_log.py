@@ -14,12 +14,16 @@ wall-clock dates while the order and spacing of all streams stays that of the mo
 """
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import time
 from pathlib import Path
 from typing import Any, Iterator
 
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from mcap.data_stream import RecordBuilder
+from mcap.records import DataEnd, Footer
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
@@ -27,6 +31,7 @@ IMAGE_TOPIC = "/camera/image"
 LOAD_TOPIC = "/load"
 RESULTS_TOPIC = "/results"
 EVENTS_TOPIC = "/events"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 _LOAD_SCHEMA = {
     "type": "object", "title": "strainwatch.LoadSample",
@@ -71,6 +76,8 @@ class McapRecorder:
         self._seq: dict[int, int] = {}
         self.counts = {IMAGE_TOPIC: 0, LOAD_TOPIC: 0, RESULTS_TOPIC: 0, EVENTS_TOPIC: 0}
         self._closed = False
+        self.synced_offset = self.complete_offset = 0
+        self.sync()  # header, metadata and schemas are on disk before the first frame
 
     def _log_ns(self, host_time: float) -> int:
         return int(round((host_time + self.clock_offset_s) * 1e9))
@@ -82,6 +89,8 @@ class McapRecorder:
         self._writer.add_message(channel_id=channel, log_time=t, publish_time=t, data=data,
                                  sequence=seq)
         self.counts[topic] += 1
+        # The writer emits a chunk whole once it is full: the file now ends on a record boundary.
+        self.complete_offset = self._file.tell()
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         self._writer.add_metadata(name, {k: str(v) for k, v in data.items()})
@@ -95,6 +104,33 @@ class McapRecorder:
     def write_json(self, topic: str, host_time: float, payload: dict[str, Any]) -> None:
         self._add(self._json_ch[topic], topic, host_time,
                   json.dumps(payload, separators=(",", ":"), allow_nan=False).encode())
+
+    def sync(self) -> None:
+        """Close the chunk in progress, write it out and fsync: a crash after this loses nothing
+        written before it (``strainwatch recover`` gets it back even without the summary)."""
+        self._writer.flush()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self.synced_offset = self.complete_offset = self._file.tell()
+
+    def seal_after_failure(self) -> None:
+        """After a write failed (disk full): cut the file back to the end of the last chunk written
+        whole and end it with DataEnd + Footer: a valid MCAP without summary (readers scan it)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._file.truncate(self.complete_offset)
+            self._file.seek(self.complete_offset)
+            builder = RecordBuilder()
+            DataEnd(data_section_crc=0).write(builder)
+            Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(builder)
+            self._file.write(builder.end() + MCAP_MAGIC)
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        finally:
+            with contextlib.suppress(OSError):
+                self._file.close()
 
     def close(self) -> None:
         """Finish the file: write the summary and index, then close it. Idempotent."""
@@ -125,3 +161,14 @@ def read_messages(path: str | Path, topics: list[str] | None = None) -> Iterator
                 yield channel.topic, message.log_time, img
             else:
                 yield channel.topic, message.log_time, message.data
+
+
+def message_counts(path: str | Path) -> dict[str, int]:
+    """Messages per topic from the file's summary statistics (raises if it has no summary)."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    if summary is None or summary.statistics is None:
+        raise ValueError(f"{path} has no summary (was it cut off mid-write?)")
+    return {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}

@@ -46,6 +46,7 @@ class RunSummary:
     wall_s: float = 0.0
     stop_reason: str = ""
     error: str | None = None
+    recording_error: str | None = None
     last_strain: float | None = None
 
 
@@ -84,6 +85,8 @@ class Run:
         self.device_clock = DeviceClock()
         self.measurement = Measurement(config.tracking)
         self.stop_event = threading.Event()
+        self.sync_every_s = 1.0
+        self.recording_error: str | None = None
         self._record_q: queue.Queue = queue.Queue(maxsize=20_000)
         self._view_q: queue.Queue = queue.Queue(maxsize=64)
         self._slot = LatestSlot()
@@ -183,30 +186,72 @@ class Run:
             put_or_count(self._view_q, ("result", (frame, result)), self.summary.dropped, "view")
 
     def _record(self) -> None:
-        rec, cfg = self.recorder, self.config.recording
+        """The one thread that owns the MCAP writer. Syncs (flush + fsync) every second."""
+        last_sync = time.monotonic()
         while True:
-            item = self._record_q.get()
+            try:
+                item = self._record_q.get(timeout=0.25)
+            except queue.Empty:
+                item = None
             if item is END:
-                return
-            kind, obj = item
-            if kind == "frame":
-                f: Frame = obj
-                data, fmt = f.encoded, f.encoded_format
-                if data is None or (fmt == "jpeg") != (cfg.image_format == "jpeg"):
-                    data, fmt = encode_image(f.image, cfg.image_format,
-                                             jpeg_quality=cfg.jpeg_quality), cfg.image_format
-                rec.write_image(f.host_time, data, fmt)
-                self.summary.frames_recorded += 1
-            elif kind == "load":
-                s, sync_time = obj
-                rec.write_json(LOAD_TOPIC, s.host_time, {
-                    "host_time": s.host_time, "sync_time": sync_time, "device_time": s.device_time,
-                    "load_n": s.load_n, "position_mm": s.position_mm, "raw": s.raw})
-            elif kind == "result":
-                r: FrameMeasurement = obj
-                rec.write_json(RESULTS_TOPIC, r.host_time, r.to_json())
-            elif kind == "event":
-                rec.write_json(EVENTS_TOPIC, obj["host_time"], obj)
+                break
+            if item is not None:
+                if self.recording_error is None:
+                    try:
+                        self._write(item)
+                    except OSError as err:
+                        self._recording_failed(err)
+                elif item[0] == "frame":
+                    self.summary.dropped["frames_not_recorded"] = \
+                        self.summary.dropped.get("frames_not_recorded", 0) + 1
+            if self.recording_error is None and time.monotonic() - last_sync >= self.sync_every_s:
+                last_sync = time.monotonic()
+                try:
+                    self.recorder.sync()
+                except OSError as err:
+                    self._recording_failed(err)
+        if self.recording_error is None:
+            try:
+                self.recorder.close()
+            except OSError as err:
+                self._recording_failed(err)
+
+    def _recording_failed(self, err: OSError) -> None:
+        """Disk full or folder gone: stop recording, keep what is on disk valid, keep the view."""
+        self.recording_error = f"{type(err).__name__}: {err}"
+        try:
+            self.recorder.seal_after_failure()
+            kept = f"{self.recorder.path} is valid up to the last chunk written whole"
+        except OSError as err2:
+            kept = (f"{self.recorder.path} could not be sealed ({err2}); "
+                    f"run `strainwatch recover {self.recorder.path}` once there is space")
+        text = (f"RECORDING STOPPED: {self.recording_error}. {kept}. The live view keeps "
+                "running; free disk space and start a new run to record again.")
+        print(f"strainwatch: {text}", file=sys.stderr, flush=True)
+        item = {"host_time": time.monotonic(), "kind": "error", "source": "recorder", "text": text}
+        put_or_count(self._view_q, ("event", item), self.summary.dropped, "view")
+
+    def _write(self, item) -> None:
+        rec, cfg = self.recorder, self.config.recording
+        kind, obj = item
+        if kind == "frame":
+            f: Frame = obj
+            data, fmt = f.encoded, f.encoded_format
+            if data is None or (fmt == "jpeg") != (cfg.image_format == "jpeg"):
+                data, fmt = encode_image(f.image, cfg.image_format,
+                                         jpeg_quality=cfg.jpeg_quality), cfg.image_format
+            rec.write_image(f.host_time, data, fmt)
+            self.summary.frames_recorded += 1
+        elif kind == "load":
+            s, sync_time = obj
+            rec.write_json(LOAD_TOPIC, s.host_time, {
+                "host_time": s.host_time, "sync_time": sync_time, "device_time": s.device_time,
+                "load_n": s.load_n, "position_mm": s.position_mm, "raw": s.raw})
+        elif kind == "result":
+            r: FrameMeasurement = obj
+            rec.write_json(RESULTS_TOPIC, r.host_time, r.to_json())
+        elif kind == "event":
+            rec.write_json(EVENTS_TOPIC, obj["host_time"], obj)
 
     def _show(self) -> None:
         view, jq = self.view, self.config.display.jpeg_quality
@@ -289,7 +334,7 @@ class Run:
         self._record_q.put(END)
         workers["recorder"].join()
         try:
-            self.recorder.close()
+            self.summary.recording_error = self.recording_error
         finally:
             if "view" in workers:
                 self._view_q.put(END)
@@ -326,6 +371,8 @@ def summary_text(s: RunSummary, extra: dict[str, Any] | None = None) -> str:
         lines.append(f"final extensometer strain: {100 * s.last_strain:.3f} %")
     for k, v in (extra or {}).items():
         lines.append(f"{k}: {v}")
+    if s.recording_error:
+        lines.append(f"RECORDING FAILED: {s.recording_error} (the MCAP holds what came before it)")
     if s.error:
         lines.append(f"ERROR: {s.error}")
     return "\n".join(lines)

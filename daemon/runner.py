@@ -177,4 +177,4 @@ def execute(config: RunConfig, *, out_dir: Path, sink: Sink, max_frames: int | N
                                  if v.exists()}), flush=True)
     if sink == "file":
         print(f"view it with:  rerun {rrd_path}\nreplay the log: strainwatch replay {mcap_path}", flush=True)
-    return 1 if summary.error else 0
+    return 1 if (summary.error or summary.recording_error) else 0

@@ -1,0 +1,141 @@
+"""Logs that survive anything: files cut at many offsets, kill -9 mid-write, a full disk."""
+from __future__ import annotations
+
+import json
+import os
+import random
+import resource
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from daemon.mcap_log import LOAD_TOPIC, McapRecorder, read_messages
+from daemon.recover import RecoverError, recover
+from rundata import RunLog, demo_config, strainwatch
+
+
+def _write_log(path, n_loads=400, sync_every=50):
+    rec = McapRecorder(path, chunk_size=1 << 20)
+    t0 = time.monotonic()
+    for k in range(n_loads):
+        rec.write_json(LOAD_TOPIC, t0 + k * 0.01, {"host_time": t0 + k * 0.01, "load_n": float(k),
+                                                    "raw": "x" * 40})
+        if k % 20 == 0:
+            rec.write_image(t0 + k * 0.01, os.urandom(3000), "png")
+        if (k + 1) % sync_every == 0:
+            rec.sync()
+    rec.close()
+
+
+def test_a_file_cut_at_any_offset_recovers_to_a_readable_prefix(tmp_path):
+    full = tmp_path / "full.mcap"
+    _write_log(full)
+    original = [(t, m) for topic, t, m in read_messages(full, [LOAD_TOPIC])]
+    data = full.read_bytes()
+    rng = random.Random(7)
+    offsets = sorted({rng.randrange(8, len(data)) for _ in range(60)} | {len(data) - 1, 9})
+    recovered_counts = []
+    for off in offsets:
+        cut = tmp_path / "cut.mcap"
+        cut.write_bytes(data[:off])
+        report = recover(cut, tmp_path / "fixed.mcap")
+        with open(tmp_path / "fixed.mcap", "rb") as f:
+            assert make_reader(f).get_summary() is not None  # a normal, indexed file
+        got = [(t, m) for topic, t, m in read_messages(tmp_path / "fixed.mcap", [LOAD_TOPIC])]
+        assert got == original[:len(got)]  # exactly the first messages, nothing invented
+        assert report.messages.get(LOAD_TOPIC, 0) == len(got)
+        recovered_counts.append(len(got))
+    assert recovered_counts == sorted(recovered_counts)
+    assert recovered_counts[-1] >= 350  # only the unsynced tail can be lost
+    whole = recover(full, tmp_path / "whole.mcap")
+    assert whole.stopped_at == "complete file" and whole.messages[LOAD_TOPIC] == 400
+
+
+def test_recover_refuses_what_is_not_mcap(tmp_path):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap at all")
+    with pytest.raises(RecoverError, match="not an MCAP file"):
+        recover(bad)
+    with pytest.raises(RecoverError, match="does not exist"):
+        recover(tmp_path / "missing.mcap")
+    r = strainwatch("recover", str(bad))
+    assert r.returncode == 2 and "not an MCAP file" in r.stderr and "Traceback" not in r.stderr
+
+
+_WRITER = textwrap.dedent("""
+    import sys, time
+    from daemon.mcap_log import LOAD_TOPIC, IMAGE_TOPIC, McapRecorder
+    rec = McapRecorder(sys.argv[1])
+    print(rec.clock_offset_s, flush=True)
+    last_sync = time.monotonic()
+    while True:   # like the daemon's recorder: 200 load samples and 10 frames a second, sync each 1 s
+        t = time.monotonic()
+        rec.write_json(LOAD_TOPIC, t, {"host_time": t, "load_n": 1.0, "raw": "t=1 F=1N"})
+        if int(t * 200) % 20 == 0:
+            rec.write_image(t, bytes(2000), "png")
+        if t - last_sync >= 1.0:
+            rec.sync()
+            last_sync = t
+        time.sleep(0.005)
+""")
+
+
+def test_kill_9_at_random_moments_loses_at_most_the_last_flush_interval(tmp_path):
+    rng = random.Random(2026)
+    trials = []
+    for k in range(20):
+        path = tmp_path / f"k{k}.mcap"
+        p = subprocess.Popen([sys.executable, "-c", _WRITER, str(path)], stdout=subprocess.PIPE,
+                             text=True)
+        trials.append((p, path, rng.uniform(0.3, 3.0)))
+    offsets, started = {}, {}
+    for p, path, _ in trials:
+        offsets[path] = float(p.stdout.readline())
+        started[path] = time.monotonic()
+    start = time.monotonic()
+    killed_at = {}
+    for p, path, delay in sorted(trials, key=lambda x: x[2]):
+        time.sleep(max(0.0, start + delay - time.monotonic()))
+        killed_at[path] = time.monotonic()
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+    for p, path, delay in trials:
+        with open(path, "rb") as f:  # the seeking reader refuses a file without summary
+            with pytest.raises(Exception):
+                list(make_reader(f).iter_messages())
+        report = recover(path, tmp_path / "fixed.mcap")
+        if report.total_messages:
+            last_s = report.last_log_time_ns / 1e9 - offsets[path]
+        else:  # killed before the first sync: only that first second is lost
+            last_s = started[path]
+        lost_s = killed_at[path] - last_s
+        # the last fsynced chunk is at most 1 s (+ one writer step and scheduling) before the kill
+        assert lost_s <= 1.3, (path.name, delay, lost_s, report.stopped_at)
+
+
+def test_disk_full_stops_recording_cleanly_and_keeps_the_file_valid(tmp_path):
+    cfg = demo_config(tmp_path, grid=False)
+    limit = 6 * 1024 * 1024  # the MCAP fills this after about ten frames
+
+    def small_disk():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "daemon.cli", "run", "-c", str(cfg), "--headless",
+                        "--frames", "40", "--out", str(out)], capture_output=True, text=True,
+                       timeout=240, preexec_fn=small_disk)
+    text = r.stdout + r.stderr
+    assert r.returncode == 1, text
+    assert "RECORDING STOPPED: OSError" in text and "File too large" in text
+    assert "stopped: 40 frames captured" in text  # the run (and live view) went on to the end
+    assert "RECORDING FAILED" in text
+    frames = [m for topic, _, m in read_messages(out / "run.mcap", ["/camera/image"])]
+    assert 5 <= len(frames) < 40  # everything up to the last whole chunk
+    assert (out / "run.mcap").stat().st_size <= limit
