@@ -84,6 +84,16 @@ class RecordingConfig(_Strict):
     image_format: Literal["png", "jpeg"] = "png"
     jpeg_quality: int = Field(default=95, ge=10, le=100)
     chunk_size: int = Field(default=4 * 1024 * 1024, ge=64 * 1024)
+    #: Long runs rotate into segments run.mcap, run-0001.mcap, ... by size and/or age.
+    segment_mb: float | None = Field(default=None, gt=1)
+    segment_minutes: float | None = Field(default=None, gt=0)
+
+
+class ControlConfig(_Strict):
+    #: Unix socket for `strainwatch ctl` (owner-only). Default: $XDG_RUNTIME_DIR/strainwatch.sock,
+    #: else /tmp/strainwatch-UID.sock. There is no network listener.
+    socket: str | None = None
+    enabled: bool = True
 
 
 class DisplayConfig(_Strict):
@@ -99,6 +109,7 @@ class RunConfig(_Strict):
     tracking: TrackingConfig = TrackingConfig()
     recording: RecordingConfig = RecordingConfig()
     display: DisplayConfig = DisplayConfig()
+    control: ControlConfig = ControlConfig()
     max_frames: int | None = Field(default=None, ge=1, description="stop after this many frames")
 
     @property

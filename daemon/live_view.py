@@ -65,6 +65,14 @@ class LiveView:
         level = "ERROR" if kind in ("error", "fault") else ("WARN" if kind == "warning" else "INFO")
         self.rec.log("events", rr.TextLog(f"{kind}: {text}", level=level))
 
+    def status(self, test_time: float, status: dict) -> None:
+        """Daemon health as time series under ``status/`` (rates, queue depths, disk free)."""
+        self._at(test_time=test_time)
+        for key in ("frame_rate_hz", "load_rate_hz", "queue_record", "queue_view", "disk_free_mb",
+                    "frames_skipped_by_analysis"):
+            if status.get(key) is not None:
+                self.rec.log(f"status/{key}", rr.Scalars(float(status[key])))
+
     def load(self, test_time: float, load_n: float, position_mm: float | None) -> None:
         self._at(test_time=test_time)
         self.rec.log("plots/load", rr.Scalars(load_n))

@@ -50,6 +50,12 @@ class LoadHistory:
         with self._lock:
             return None if self._n == 0 else float(self._t[(self._n - 1) % self._cap])
 
+    def rate_hz(self, now: float, window_s: float = 2.0) -> float:
+        """Samples per second that arrived in the last ``window_s`` seconds."""
+        with self._lock:
+            ts, _, _ = self._ordered()
+        return float(np.count_nonzero(ts > now - window_s)) / window_s
+
     def wait_beyond(self, t: float, timeout: float) -> bool:
         """Wait until a sample later than ``t`` has arrived; False on timeout."""
         with self._cond:

@@ -6,7 +6,8 @@ Channels
 ``/load``          JSON — every raw load sample: host_time (receipt), sync_time (device clock mapped
                    onto the host clock, or the receipt stamp), device_time, load_n, position_mm, raw.
 ``/results``       JSON — per analysed frame: load at the frame, extensometer, tracked points.
-``/events``        JSON — start, stop, faults, with their source.
+``/events``        JSON — start, stop, faults, reconnections, marks, with their source.
+``/status``        JSON — the daemon's status every two seconds (rates, queues, disk, errors).
 
 Log times are host CLOCK_MONOTONIC stamps shifted by one fixed offset to the Unix epoch (measured
 once when the file is opened and stored in the metadata ``strainwatch.clock``), so viewers show
@@ -17,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import time
 from pathlib import Path
 from typing import Any, Iterator
@@ -31,6 +33,7 @@ IMAGE_TOPIC = "/camera/image"
 LOAD_TOPIC = "/load"
 RESULTS_TOPIC = "/results"
 EVENTS_TOPIC = "/events"
+STATUS_TOPIC = "/status"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 _LOAD_SCHEMA = {
@@ -45,6 +48,11 @@ _RESULT_SCHEMA = {
     "properties": {"frame": {"type": "integer"}, "host_time": {"type": "number"},
                    "test_time": {"type": "number"}, "load_n": {"type": ["number", "null"]},
                    "extensometer": {"type": ["object", "null"]}, "points": {"type": "object"}},
+}
+_STATUS_SCHEMA = {
+    "type": "object", "title": "strainwatch.Status",
+    "properties": {"host_time": {"type": "number"}, "frames_captured": {"type": "integer"},
+                   "load_rate_hz": {"type": "number"}, "disk_free_mb": {"type": ["number", "null"]}},
 }
 _EVENT_SCHEMA = {
     "type": "object", "title": "strainwatch.Event",
@@ -69,12 +77,13 @@ class McapRecorder:
         self._image_ch = self._writer.register_channel(IMAGE_TOPIC, "protobuf", image_schema)
         self._json_ch = {}
         for topic, schema in ((LOAD_TOPIC, _LOAD_SCHEMA), (RESULTS_TOPIC, _RESULT_SCHEMA),
-                              (EVENTS_TOPIC, _EVENT_SCHEMA)):
+                              (EVENTS_TOPIC, _EVENT_SCHEMA), (STATUS_TOPIC, _STATUS_SCHEMA)):
             sid = self._writer.register_schema(schema["title"], "jsonschema",
                                                json.dumps(schema).encode())
             self._json_ch[topic] = self._writer.register_channel(topic, "json", sid)
         self._seq: dict[int, int] = {}
-        self.counts = {IMAGE_TOPIC: 0, LOAD_TOPIC: 0, RESULTS_TOPIC: 0, EVENTS_TOPIC: 0}
+        self.counts = {IMAGE_TOPIC: 0, LOAD_TOPIC: 0, RESULTS_TOPIC: 0, EVENTS_TOPIC: 0,
+                       STATUS_TOPIC: 0}
         self._closed = False
         self.synced_offset = self.complete_offset = 0
         self.sync()  # header, metadata and schemas are on disk before the first frame
@@ -143,32 +152,62 @@ class McapRecorder:
             self._file.close()
 
 
-def read_messages(path: str | Path, topics: list[str] | None = None) -> Iterator[tuple[str, int, Any]]:
-    """Yield ``(topic, log_time_ns, decoded)`` from a strainwatch MCAP, in log-time order.
+_SEGMENT = re.compile(r"^run(?:-(\d{4,}))?\.mcap$")
 
-    JSON channels decode to dicts; ``/camera/image`` to a foxglove CompressedImage message.
+
+def segment_path(folder: Path, index: int) -> Path:
+    """Segment ``index`` of a run: ``run.mcap``, then ``run-0001.mcap``, ``run-0002.mcap``..."""
+    return folder / ("run.mcap" if index == 0 else f"run-{index:04d}.mcap")
+
+
+def run_files(path: str | Path) -> list[Path]:
+    """The MCAP files of a run, in order: a file as itself, or the segments in a run's folder."""
+    path = Path(path)
+    if path.is_dir():
+        found = [(int(m.group(1) or 0), p) for p in path.iterdir()
+                 if (m := _SEGMENT.match(p.name)) and p.is_file()]
+        if not found:
+            raise FileNotFoundError(f"{path} holds no run.mcap or run-NNNN.mcap segments")
+        return [p for _, p in sorted(found)]
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist; give a run.mcap or the folder of a run")
+    return [path]
+
+
+def read_messages(path: str | Path, topics: list[str] | None = None) -> Iterator[tuple[str, int, Any]]:
+    """Yield ``(topic, log_time_ns, decoded)`` from a run (a file, or a folder of segments), in
+    log-time order. JSON channels decode to dicts; ``/camera/image`` to a foxglove CompressedImage.
     """
     from mcap.reader import make_reader
 
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
-            if channel.message_encoding == "json":
-                yield channel.topic, message.log_time, json.loads(message.data)
-            elif schema is not None and schema.name == "foxglove.CompressedImage":
-                img = CompressedImage()
-                img.ParseFromString(message.data)
-                yield channel.topic, message.log_time, img
-            else:
-                yield channel.topic, message.log_time, message.data
+    for file in run_files(path):
+        with open(file, "rb") as f:
+            reader = make_reader(f)
+            for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
+                if channel.message_encoding == "json":
+                    yield channel.topic, message.log_time, json.loads(message.data)
+                elif schema is not None and schema.name == "foxglove.CompressedImage":
+                    img = CompressedImage()
+                    img.ParseFromString(message.data)
+                    yield channel.topic, message.log_time, img
+                else:
+                    yield channel.topic, message.log_time, message.data
 
 
 def message_counts(path: str | Path) -> dict[str, int]:
-    """Messages per topic from the file's summary statistics (raises if it has no summary)."""
+    """Messages per topic of a run (file or folder of segments), from the summary statistics.
+
+    Raises ValueError for a file without summary (cut off mid-write: recover it first).
+    """
     from mcap.reader import make_reader
 
-    with open(path, "rb") as f:
-        summary = make_reader(f).get_summary()
-    if summary is None or summary.statistics is None:
-        raise ValueError(f"{path} has no summary (was it cut off mid-write?)")
-    return {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+    counts: dict[str, int] = {}
+    for file in run_files(path):
+        with open(file, "rb") as f:
+            summary = make_reader(f).get_summary()
+        if summary is None or summary.statistics is None:
+            raise ValueError(f"{file} has no summary (was it cut off mid-write?)")
+        for c, n in summary.statistics.channel_message_counts.items():
+            topic = summary.channels[c].topic
+            counts[topic] = counts.get(topic, 0) + n
+    return counts

@@ -28,6 +28,7 @@ class FrameMeasurement:
     load_n: float | None
     position_mm: float | None
     load_method: str
+    tare_n: float
     points: np.ndarray
     u: np.ndarray
     v: np.ndarray
@@ -43,6 +44,7 @@ class FrameMeasurement:
             "frame": self.frame, "host_time": self.host_time, "test_time": self.test_time,
             "device_time": self.device_time, "load_n": self.load_n,
             "position_mm": self.position_mm, "load_method": self.load_method,
+            "tare_n": self.tare_n,
             "extensometer": self.extensometer,
             "points": {"x": clean(self.points[:, 0]), "y": clean(self.points[:, 1]),
                        "u": clean(self.u), "v": clean(self.v), "zncc": clean(self.zncc),
@@ -94,7 +96,14 @@ class Measurement:
                                            search_radius=cfg.search_radius)
         self._started = True
 
-    def measure(self, frame: Frame, load: LoadAtFrame, *, test_time: float) -> FrameMeasurement:
+    def reset(self) -> None:
+        """Make the next measured frame the new reference (``strainwatch ctl reference``)."""
+        self._ext = self._grid = None
+        self._started = False
+
+    def measure(self, frame: Frame, load: LoadAtFrame, *, test_time: float,
+                tare_n: float = 0.0) -> FrameMeasurement:
+        """Measure one frame; ``load_n`` in the result is net of ``tare_n``."""
         if not self._started:
             self._start(frame.image)
         ext = None
@@ -118,6 +127,7 @@ class Measurement:
             u = v = zncc = np.empty(0)
             status = np.empty(0, dtype=np.int8)
         return FrameMeasurement(frame=frame.index, host_time=frame.host_time, test_time=test_time,
-                                device_time=frame.device_time, load_n=load.load_n,
-                                position_mm=load.position_mm, load_method=load.method,
+                                device_time=frame.device_time,
+                                load_n=None if load.load_n is None else load.load_n - tare_n,
+                                position_mm=load.position_mm, load_method=load.method, tare_n=tare_n,
                                 points=pts, u=u, v=v, zncc=zncc, status=status, extensometer=ext)

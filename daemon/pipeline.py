@@ -12,8 +12,11 @@ thread that fails stops the run cleanly with the error printed and logged as an 
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
+import json
 import queue
+import shutil
 import sys
 import threading
 import time
@@ -28,8 +31,10 @@ from daemon.clock_sync import DeviceClock
 from daemon.config import RunConfig
 from daemon.live_view import LiveView
 from daemon.load_history import LoadHistory
-from daemon.mcap_log import EVENTS_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, McapRecorder
+from daemon.mcap_log import EVENTS_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, STATUS_TOPIC
 from daemon.measurement import FrameMeasurement, Measurement
+from daemon.segments import SegmentedRecorder
+from daemon.supervision import SupervisedDevice
 from daemon.workers import END, LatestSlot, Worker, put_or_count
 from drivers.base import Camera, EndOfStream, Frame, LoadSource
 
@@ -47,6 +52,8 @@ class RunSummary:
     stop_reason: str = ""
     error: str | None = None
     recording_error: str | None = None
+    restarts: int = 0
+    frames_not_recorded_while_stopped: int = 0
     last_strain: float | None = None
 
 
@@ -66,7 +73,7 @@ class Run:
     """Runs one test from open devices to a finalised MCAP (and whatever Rerun sink ``rec`` has)."""
 
     def __init__(self, config: RunConfig, *, camera: Camera, load_source: LoadSource | None,
-                 mcap_path: Path, rec=None, max_frames: int | None = None,
+                 out_dir: Path, rec=None, max_frames: int | None = None,
                  metadata: dict[str, dict[str, str]] | None = None,
                  progress: Callable[[str], None] | None = None, progress_every_s: float = 2.0,
                  t_start: float | None = None):
@@ -75,8 +82,13 @@ class Run:
         self.load_source = load_source
         self.max_frames = max_frames if max_frames is not None else config.max_frames
         self.view = LiveView(rec, arrow_scale=config.display.grid_arrow_scale) if rec is not None else None
-        self.summary = RunSummary(mcap_path=Path(mcap_path))
-        self.recorder = McapRecorder(mcap_path, chunk_size=config.recording.chunk_size)
+        self.out_dir = Path(out_dir)
+        rc = config.recording
+        self.recorder = SegmentedRecorder(
+            self.out_dir, chunk_size=rc.chunk_size,
+            segment_bytes=None if rc.segment_mb is None else int(rc.segment_mb * 1e6),
+            segment_seconds=None if rc.segment_minutes is None else 60.0 * rc.segment_minutes)
+        self.summary = RunSummary(mcap_path=self.recorder.path)
         for name, data in (metadata or {}).items():
             self.recorder.add_metadata(name, data)
         self.progress = progress or (lambda line: print(line, file=sys.stderr, flush=True))
@@ -96,6 +108,14 @@ class Run:
         #: host time of test time 0 on the viewer's timeline: when the run was set up
         self.t_start = time.monotonic() if t_start is None else t_start
         self._last = {"strain": None, "load": None}
+        self._last_frame: tuple[Frame, FrameMeasurement] | None = None
+        self.tare_n = 0.0
+        self._reference_requested = threading.Event()
+        self.camera_link = SupervisedDevice(camera, "camera", event=self._device_event,
+                                            stop=self.stop_event)
+        self.load_link = (SupervisedDevice(load_source, "load", event=self._device_event,
+                                           stop=self.stop_event) if load_source else None)
+        self._frame_times: collections.deque[float] = collections.deque(maxlen=2000)
 
     # --- helpers --------------------------------------------------------------------------
     def test_time(self, host_time: float) -> float:
@@ -112,12 +132,17 @@ class Run:
         put_or_count(self._record_q, ("event", item), self.summary.dropped, "events", timeout=5.0)
         put_or_count(self._view_q, ("event", item), self.summary.dropped, "view")
 
+    def _device_event(self, kind: str, source: str, text: str) -> None:
+        self.summary.restarts += kind == "reconnected"
+        print(f"strainwatch: {source}: {text}", file=sys.stderr, flush=True)
+        self.event(kind, source, text)
+
     # --- threads --------------------------------------------------------------------------
     def _capture(self) -> None:
         try:
             while not self.stop_event.is_set():
                 try:
-                    frame = self.camera.read(timeout=0.25)
+                    frame = self.camera_link.read(timeout=0.25)
                 except EndOfStream:
                     self.summary.stop_reason = "end of the recorded or simulated test"
                     self.stop_event.set()
@@ -125,6 +150,7 @@ class Run:
                 if frame is None:
                     continue
                 self.summary.frames_captured += 1
+                self._frame_times.append(frame.host_time)
                 # Every frame is recorded; a full record queue means the disk cannot keep up.
                 if not put_or_count(self._record_q, ("frame", frame), self.summary.dropped,
                                     "frames_not_recorded", timeout=1.0):
@@ -138,12 +164,12 @@ class Run:
             self._capture_done.set()
 
     def _load_reader(self) -> None:
-        src = self.load_source
-        assert src is not None
+        src, link = self.load_source, self.load_link
+        assert src is not None and link is not None
         while True:
             # After the stop, keep draining until the source has nothing more: no sample lost.
             stopping = self._load_stop.is_set()
-            sample = src.read(timeout=0.0 if stopping else 0.2)
+            sample = link.read(timeout=0.0 if stopping else 0.2)
             for t, kind, text in src.events():
                 self.event(kind, "load", text, host_time=t)
             if sample is None:
@@ -167,6 +193,7 @@ class Run:
             put_or_count(self._view_q, ("load", synced), self.summary.dropped, "view")
 
     def _tracker(self) -> None:
+        failures = 0
         while True:
             frame = self._slot.get(timeout=0.25)
             if frame is END:
@@ -176,11 +203,26 @@ class Run:
             if self.load_source is not None:
                 # The load at the frame needs the sample after it; it arrives within ~1/rate.
                 self.history.wait_beyond(frame.host_time, timeout=0.5)
-            result = self.measurement.measure(frame, self.history.at(frame.host_time),
-                                              test_time=self.test_time(frame.host_time))
+            if self._reference_requested.is_set():
+                self._reference_requested.clear()
+                self.measurement.reset()
+                self.event("reference", "daemon", f"frame {frame.index} is the new reference")
+            try:
+                result = self.measurement.measure(frame, self.history.at(frame.host_time),
+                                                  test_time=self.test_time(frame.host_time),
+                                                  tare_n=self.tare_n)
+            except Exception as err:  # one bad frame must not end a test; many in a row do
+                failures += 1
+                self.event("error", "tracker", f"frame {frame.index} not analysed: "
+                           f"{type(err).__name__}: {err}")
+                if failures >= 10:
+                    raise
+                continue
+            failures = 0
             self.summary.frames_analysed += 1
             if result.extensometer is not None:
                 self._last["strain"] = result.extensometer["strain"]
+            self._last_frame = (frame, result)
             put_or_count(self._record_q, ("result", result), self.summary.dropped, "results",
                          timeout=1.0)
             put_or_count(self._view_q, ("result", (frame, result)), self.summary.dropped, "view")
@@ -240,8 +282,10 @@ class Run:
             if data is None or (fmt == "jpeg") != (cfg.image_format == "jpeg"):
                 data, fmt = encode_image(f.image, cfg.image_format,
                                          jpeg_quality=cfg.jpeg_quality), cfg.image_format
-            rec.write_image(f.host_time, data, fmt)
-            self.summary.frames_recorded += 1
+            if rec.write_image(f.host_time, data, fmt):
+                self.summary.frames_recorded += 1
+            else:
+                self.summary.frames_not_recorded_while_stopped += 1
         elif kind == "load":
             s, sync_time = obj
             rec.write_json(LOAD_TOPIC, s.host_time, {
@@ -252,6 +296,12 @@ class Run:
             rec.write_json(RESULTS_TOPIC, r.host_time, r.to_json())
         elif kind == "event":
             rec.write_json(EVENTS_TOPIC, obj["host_time"], obj)
+        elif kind == "status":
+            rec.write_json(STATUS_TOPIC, obj["host_time"], obj)
+        elif kind == "segment":
+            path = rec.open_segment() if obj == "start" else rec.close_segment()
+            self.event("recording", "recorder", f"recording {'started' if obj == 'start' else 'stopped'}"
+                       + (f": {path}" if path else ""))
 
     def _show(self) -> None:
         view, jq = self.view, self.config.display.jpeg_quality
@@ -264,6 +314,8 @@ class Run:
                 view.load(self.test_time(obj.host_time), obj.load_n, obj.position_mm)
             elif kind == "event":
                 view.event(self.test_time(obj["host_time"]), obj["kind"], obj["text"])
+            elif kind == "status":
+                view.status(self.test_time(obj["host_time"]), obj)
             elif kind == "result":
                 frame, r = obj
                 view.frame(frame=r.frame, test_time=r.test_time,
@@ -290,7 +342,10 @@ class Run:
             while not self.stop_event.wait(0.2):
                 if time.monotonic() - last_report >= self.progress_every_s:
                     last_report = time.monotonic()
-                    self.progress(self.status_line())
+                    status = self.status()
+                    self.progress(self.status_line(status))
+                    put_or_count(self._record_q, ("status", status), self.summary.dropped, "status")
+                    put_or_count(self._view_q, ("status", status), self.summary.dropped, "view")
         except KeyboardInterrupt:
             self.summary.stop_reason = "interrupted"
         self.stop_event.set()
@@ -331,6 +386,7 @@ class Run:
         self.event("stop", "daemon", f"run stopped: {self.summary.stop_reason or 'stop requested'}")
         self.summary.frames_skipped_by_analysis = self._slot.skipped
         self.summary.last_strain = self._last["strain"]
+        self.summary.mcap_path = self.recorder.path
         self._record_q.put(END)
         workers["recorder"].join()
         try:
@@ -344,20 +400,107 @@ class Run:
             if stuck and self.summary.error is None:
                 self.summary.error = f"threads did not stop in time: {', '.join(stuck)}"
 
-    def status_line(self) -> str:
-        s = self.summary
-        strain = self._last["strain"]
-        load = self._last["load"]
-        parts = [f"t={time.monotonic() - self.t_start:6.1f}s", f"frames {s.frames_captured}",
-                 f"recorded {s.frames_recorded}", f"analysed {s.frames_analysed}",
-                 f"skipped {self._slot.skipped}", f"loads {s.load_samples}"]
-        if load is not None:
-            parts.append(f"load {load:9.1f} N")
-        if strain is not None:
-            parts.append(f"strain {100 * strain:7.3f} %")
-        if any(s.dropped.values()):
-            parts.append(f"dropped {s.dropped}")
+    def status(self) -> dict[str, Any]:
+        """Everything a user asks about a running test, as one JSON-able dict."""
+        s, now = self.summary, time.monotonic()
+        # rates over the last two seconds, whoever asks and however often
+        load_rate = self.history.rate_hz(now, 2.0)
+        frame_rate = sum(1 for t in list(self._frame_times) if t > now - 2.0) / 2.0
+        fit = self.device_clock.fit
+        try:
+            disk_free_mb = shutil.disk_usage(self.out_dir).free / 1e6
+        except OSError:
+            disk_free_mb = None
+        return {
+            "host_time": now, "uptime_s": now - self.t_start,
+            "frames_captured": s.frames_captured, "frames_recorded": s.frames_recorded,
+            "frames_analysed": s.frames_analysed, "frames_skipped_by_analysis": self._slot.skipped,
+            "dropped": dict(s.dropped), "frame_rate_hz": frame_rate,
+            "load_samples": s.load_samples, "load_rate_hz": load_rate,
+            "load_n": self._last["load"], "tare_n": self.tare_n, "strain": self._last["strain"],
+            "clock_fit": None if fit is None else {"a": fit[0], "b": fit[1]},
+            "queue_record": self._record_q.qsize(), "queue_view": self._view_q.qsize(),
+            "disk_free_mb": disk_free_mb, "recording": self.recorder.recording,
+            "segment": str(self.recorder.path) if self.recorder.recording else None,
+            "restarts": s.restarts,
+            "last_error": self.recording_error or self.camera_link.last_error
+            or (self.load_link.last_error if self.load_link else None),
+        }
+
+    def status_line(self, st: dict[str, Any]) -> str:
+        parts = [f"t={st['uptime_s']:6.1f}s", f"frames {st['frames_captured']}",
+                 f"recorded {st['frames_recorded']}", f"analysed {st['frames_analysed']}",
+                 f"skipped {st['frames_skipped_by_analysis']}", f"loads {st['load_samples']}"]
+        if st["load_n"] is not None:
+            parts.append(f"load {st['load_n'] - st['tare_n']:9.1f} N")
+        if st["strain"] is not None:
+            parts.append(f"strain {100 * st['strain']:7.3f} %")
+        if not st["recording"]:
+            parts.append("NOT RECORDING")
+        if any(st["dropped"].values()):
+            parts.append(f"dropped {st['dropped']}")
         return "  ".join(parts)
+
+    # --- control (strainwatch ctl ...) ----------------------------------------------------
+    def control(self, request: dict) -> dict:
+        """Answer one control request (called from the control socket's thread)."""
+        cmd = request["cmd"]
+        if cmd == "status":
+            return {"ok": True, "status": self.status()}
+        if cmd == "tare":
+            if self._last["load"] is None:
+                return {"ok": False, "error": "no load sample yet: nothing to tare"}
+            self.tare_n = float(self._last["load"])
+            self.event("tare", "control", f"load tared at {self.tare_n:.3f} N")
+            return {"ok": True, "tare_n": self.tare_n}
+        if cmd == "reference":
+            self._reference_requested.set()
+            return {"ok": True, "text": "the next analysed frame becomes the reference"}
+        if cmd == "mark":
+            text = str(request.get("text", "")).strip()
+            if not text:
+                return {"ok": False, "error": 'mark needs a text: strainwatch ctl mark "yield seen"'}
+            self.event("mark", "control", text)
+            return {"ok": True}
+        if cmd in ("start", "stop"):
+            if self.recording_error is not None:
+                return {"ok": False, "error": f"recording failed earlier: {self.recording_error}"}
+            put_or_count(self._record_q, ("segment", cmd), self.summary.dropped, "control",
+                         timeout=5.0)
+            return {"ok": True, "text": f"recording {'starts' if cmd == 'start' else 'stops'}"}
+        if cmd == "snapshot":
+            last = self._last_frame
+            if last is None:
+                return {"ok": False, "error": "no frame analysed yet"}
+            frame, result = last
+            folder = self.out_dir / "snapshots"
+            folder.mkdir(exist_ok=True)
+            stem = folder / f"frame-{frame.index:06d}"
+            stem.with_suffix(".png").write_bytes(encode_image(frame.image, "png"))
+            stem.with_suffix(".json").write_text(json.dumps(result.to_json(), indent=1))
+            self.event("snapshot", "control", f"saved {stem}.png")
+            return {"ok": True, "files": [f"{stem}.png", f"{stem}.json"]}
+        return {"ok": False, "error": f"unknown command {cmd!r}"}
+
+    def reload(self, new: RunConfig) -> tuple[list[str], list[str]]:
+        """Apply the runtime-safe part of a changed config (SIGHUP); refuse the rest, with reasons."""
+        applied, refused = [], []
+        for section in RunConfig.model_fields:
+            if getattr(new, section) == getattr(self.config, section):
+                continue
+            if section == "display":
+                applied.append(section)
+            else:
+                refused.append(f"{section} (needs a restart: it sets up devices, the reference "
+                               "or the recording)")
+        if applied:
+            self.config = self.config.model_copy(update={"display": new.display})
+            if self.view is not None:
+                self.view.arrow_scale = new.display.grid_arrow_scale
+        text = (f"config reloaded: applied {', '.join(applied) or 'nothing'}"
+                + (f"; refused {'; '.join(refused)}" if refused else ""))
+        self.event("config", "daemon", text)
+        return applied, refused
 
 
 def summary_text(s: RunSummary, extra: dict[str, Any] | None = None) -> str:

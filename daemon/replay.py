@@ -1,14 +1,13 @@
 """Stream a recorded run (run.mcap) back into Rerun, with the same layout as live."""
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from daemon.live_view import LiveView
-from daemon.mcap_log import EVENTS_TOPIC, IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, read_messages
+from daemon.mcap_log import EVENTS_TOPIC, IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, read_messages, run_files
 from daemon.pipeline import encode_image
 from dic_core.tracking import PointStatus
 
@@ -20,7 +19,7 @@ class ReplayError(ValueError):
 def _run_start(path: Path) -> float | None:
     from mcap.reader import make_reader
 
-    with open(path, "rb") as f:
+    with open(run_files(path)[0], "rb") as f:
         for md in make_reader(f).iter_metadata():
             if md.name == "strainwatch.timeline":
                 return float(md.metadata["run_start_host_time"])
@@ -35,10 +34,13 @@ def _points(result: dict):
 
 
 def replay(path: Path, rec, *, jpeg_quality: int = 75, progress=None) -> dict[str, int]:
-    """Log every frame, load, result and event of ``path`` to ``rec``; return message counts."""
+    """Log every frame, load, result and event of ``path`` (a run.mcap, or a run's folder of
+    segments) to ``rec``; return message counts."""
     path = Path(path)
-    if not path.is_file():
-        raise ReplayError(f"{path} does not exist or is not a file; give the run.mcap of a run")
+    try:
+        run_files(path)
+    except FileNotFoundError as err:
+        raise ReplayError(str(err)) from None
     try:
         t_start = _run_start(path)
     except Exception as err:  # the mcap reader raises many types for a broken file

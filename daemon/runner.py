@@ -9,6 +9,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from datetime import datetime
@@ -19,8 +20,10 @@ from typing import Literal
 import rerun as rr
 import yaml
 
-from daemon.config import RunConfig
+from daemon.config import ConfigError, RunConfig, load_config
+from daemon.control import ControlError, ControlServer, default_socket_path
 from daemon.live_view import blueprint
+from daemon.mcap_log import run_files
 from daemon.pipeline import Run, RunSummary, summary_text
 from drivers.base import DeviceError
 from drivers.registry import camera_model_overrides, open_camera, open_load_source
@@ -104,11 +107,27 @@ def open_recording(sink: Sink, rrd_path: Path | None, *, application_id: str = "
     return rec, served
 
 
+def _apply_reload(run: Run, config_path: Path | None) -> None:
+    if config_path is None:
+        run.event("config", "daemon", "SIGHUP ignored: this run has no config file to reload")
+        return
+    try:
+        new = load_config(config_path)
+    except ConfigError as err:
+        print(f"strainwatch: reload refused: {err}", file=sys.stderr, flush=True)
+        run.event("config", "daemon", f"reload refused: {err}")
+        return
+    applied, refused = run.reload(new)
+    print(f"strainwatch: config reloaded: applied {applied or 'nothing'}"
+          + (f"; refused {refused}" if refused else ""), file=sys.stderr, flush=True)
+
+
 def execute(config: RunConfig, *, out_dir: Path, sink: Sink, max_frames: int | None = None,
-            config_text: str | None = None) -> int:
+            config_path: Path | None = None, control_socket: Path | None = None) -> int:
     """Run a test to the end (or until stopped); print where the files are. Returns an exit code."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    mcap_path, rrd_path = out_dir / "run.mcap", out_dir / "run.rrd"
+    rrd_path = out_dir / "run.rrd"
+    config_text = config_path.read_text(encoding="utf-8") if config_path else None
     t_start = time.monotonic()
     rig = None
     if config.uses_simulation:
@@ -145,21 +164,42 @@ def execute(config: RunConfig, *, out_dir: Path, sink: Sink, max_frames: int | N
             }
             if rig is not None:
                 metadata["strainwatch.simulation"] = {"rig": json.dumps(rig.describe())}
-            run = Run(config, camera=camera, load_source=load, mcap_path=mcap_path, rec=rec,
+            run = Run(config, camera=camera, load_source=load, out_dir=out_dir, rec=rec,
                       max_frames=max_frames, metadata=metadata, t_start=t_start)
             run.recorder.add_metadata("strainwatch.timeline", {"run_start_host_time": repr(run.t_start)})
+            if config.control.enabled:
+                chosen = control_socket or (Path(config.control.socket) if config.control.socket
+                                            else None)
+                sock = chosen or default_socket_path()
+                server = ControlServer(sock, run.control)
+                try:
+                    server.start()
+                except ControlError:
+                    if chosen is not None:
+                        raise
+                    # another daemon holds the default socket: this one listens in its out folder
+                    sock = out_dir.resolve() / "ctl.sock"
+                    server = ControlServer(sock, run.control)
+                    server.start()
+                stack.callback(server.close)
+                print(f"control: strainwatch ctl --socket {sock} status|tare|mark ...", flush=True)
 
             def _stop(signum, _frame):
                 run.stop(f"signal {signal.Signals(signum).name}")
 
+            def _reload(_signum, _frame):
+                # In a thread: the signal handler must not block the main loop on file I/O.
+                threading.Thread(target=_apply_reload, args=(run, config_path), daemon=True).start()
+
             old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+            old[signal.SIGHUP] = signal.signal(signal.SIGHUP, _reload)
             try:
                 summary = run.run()
             finally:
                 for s, h in old.items():
                     signal.signal(s, h)
-    except DeviceError as err:
-        print(f"strainwatch: device error: {err}", file=sys.stderr)
+    except (DeviceError, ControlError) as err:
+        print(f"strainwatch: {err}", file=sys.stderr)
         return 2
     finally:
         rec.flush(timeout_sec=30)
@@ -170,11 +210,15 @@ def execute(config: RunConfig, *, out_dir: Path, sink: Sink, max_frames: int | N
                 served.process.wait()
         if served is not None:
             served.process.terminate()
-    files = {"MCAP log": mcap_path}
+    segments = run_files(out_dir) if any(out_dir.glob("run*.mcap")) else []
+    files = {"MCAP log": segments[0]} if len(segments) == 1 else {
+        f"MCAP segment {i}": p for i, p in enumerate(segments)}
     if sink == "file":
         files["Rerun recording"] = rrd_path
     print(summary_text(summary, {k: f"{v} ({v.stat().st_size / 1e6:.1f} MB)" for k, v in files.items()
                                  if v.exists()}), flush=True)
+    replay_arg = segments[0] if len(segments) == 1 else out_dir
     if sink == "file":
-        print(f"view it with:  rerun {rrd_path}\nreplay the log: strainwatch replay {mcap_path}", flush=True)
+        print(f"view it with:  rerun {rrd_path}", flush=True)
+    print(f"replay the log: strainwatch replay {replay_arg}", flush=True)
     return 1 if (summary.error or summary.recording_error) else 0

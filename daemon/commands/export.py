@@ -36,7 +36,7 @@ def _export(args) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("export", help="export a run.mcap to a per-frame CSV and/or image files")
-    p.add_argument("mcap", type=Path)
+    p.add_argument("mcap", type=Path, help="a run.mcap, or a run's folder of segments")
     p.add_argument("--csv", type=Path, default=None, metavar="OUT.csv",
                    help="per-frame time, load, extensometer strain, crosshead, tracked points")
     p.add_argument("--frames", type=Path, default=None, metavar="DIR", help="write every frame here")

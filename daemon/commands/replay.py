@@ -38,7 +38,7 @@ def _replay(args) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("replay", help="stream a recorded run.mcap back into the Rerun viewer")
-    p.add_argument("mcap", type=Path, help="the run.mcap of a run")
+    p.add_argument("mcap", type=Path, help="the run.mcap of a run, or its folder of segments")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--save", type=Path, default=None, metavar="OUT.rrd", help="write a .rrd file")
     g.add_argument("--serve", action="store_true", help="serve Rerun's web viewer on 127.0.0.1")

@@ -16,6 +16,8 @@ def add_sink_options(p) -> None:
                    help="no viewer: save run.rrd next to run.mcap (automatic without a display)")
     g.add_argument("--serve", action="store_true",
                    help="serve Rerun's web viewer on 127.0.0.1 (for a lab PC without a display)")
+    p.add_argument("--socket", type=Path, default=None,
+                   help="control socket for `strainwatch ctl` (default: per-user runtime dir)")
 
 
 def choose_sink(args) -> str:
@@ -42,7 +44,7 @@ def start(config_path: Path, args) -> int:
     out = args.out if args.out is not None else new_output_dir()
     print(f"strainwatch: running {config_path} -> {out}", flush=True)
     return execute(config, out_dir=out, sink=choose_sink(args), max_frames=args.frames,
-                   config_text=config_path.read_text(encoding="utf-8"))
+                   config_path=config_path, control_socket=args.socket)
 
 
 def register(sub) -> None:

@@ -1,0 +1,118 @@
+"""A run recorded as a sequence of MCAP segments: ``run.mcap``, ``run-0001.mcap``, ``run-0002.mcap``...
+
+Long runs rotate into a new segment by size or age, and ``strainwatch ctl stop`` / ``start`` close
+and open segments without stopping the daemon. Each segment is a complete MCAP file with the run's
+metadata repeated, so any one of them explains itself; replay and export take the folder as one run.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from daemon.mcap_log import IMAGE_TOPIC, McapRecorder, segment_path
+
+class SegmentedRecorder:
+    """Same writing interface as :class:`McapRecorder`, over a sequence of segment files."""
+
+    def __init__(self, folder: Path, *, chunk_size: int, segment_bytes: int | None = None,
+                 segment_seconds: float | None = None) -> None:
+        self.folder = Path(folder)
+        self.chunk_size = chunk_size
+        self.segment_bytes = segment_bytes
+        self.segment_seconds = segment_seconds
+        self._metadata: list[tuple[str, dict[str, str]]] = []
+        self._index = 0
+        self._current: McapRecorder | None = None
+        self._opened_at = 0.0
+        self.closed_segments: list[Path] = []
+        self.counts: dict[str, int] = {}
+        self.open_segment()
+
+    # --- segments -------------------------------------------------------------------------
+    @property
+    def recording(self) -> bool:
+        return self._current is not None
+
+    @property
+    def path(self) -> Path:
+        return self._current.path if self._current else segment_path(self.folder, self._index)
+
+    def open_segment(self) -> Path:
+        if self._current is not None:
+            return self._current.path
+        path = segment_path(self.folder, self._index)
+        while path.exists():  # never overwrite a segment
+            self._index += 1
+            path = segment_path(self.folder, self._index)
+        self._current = McapRecorder(path, chunk_size=self.chunk_size)
+        self._opened_at = time.monotonic()
+        for name, data in self._metadata:
+            self._current.add_metadata(name, data)
+        self._current.add_metadata("strainwatch.segment", {"index": str(self._index)})
+        return path
+
+    def close_segment(self) -> Path | None:
+        if self._current is None:
+            return None
+        rec, self._current = self._current, None
+        self._index += 1
+        rec.close()
+        self._merge_counts(rec)
+        self.closed_segments.append(rec.path)
+        return rec.path
+
+    def _merge_counts(self, rec: McapRecorder) -> None:
+        for k, v in rec.counts.items():
+            self.counts[k] = self.counts.get(k, 0) + v
+
+    def _maybe_rotate(self) -> None:
+        rec = self._current
+        if rec is None:
+            return
+        too_big = self.segment_bytes is not None and rec.complete_offset >= self.segment_bytes
+        too_old = (self.segment_seconds is not None
+                   and time.monotonic() - self._opened_at >= self.segment_seconds)
+        if too_big or too_old:
+            self.close_segment()
+            self.open_segment()
+
+    # --- the McapRecorder interface ----------------------------------------------------------
+    def add_metadata(self, name: str, data: dict[str, Any]) -> None:
+        data = {k: str(v) for k, v in data.items()}
+        self._metadata.append((name, data))
+        if self._current is not None:
+            self._current.add_metadata(name, data)
+
+    def write_image(self, host_time: float, encoded: bytes, fmt: str) -> bool:
+        """False when no segment is open (recording stopped by ``ctl stop``)."""
+        if self._current is None:
+            return False
+        self._current.write_image(host_time, encoded, fmt)
+        self._maybe_rotate()
+        return True
+
+    def write_json(self, topic: str, host_time: float, payload: dict) -> bool:
+        if self._current is None:
+            return False
+        self._current.write_json(topic, host_time, payload)
+        return True
+
+    def sync(self) -> None:
+        if self._current is not None:
+            self._current.sync()
+            self._maybe_rotate()
+
+    def seal_after_failure(self) -> None:
+        if self._current is not None:
+            rec, self._current = self._current, None
+            self._merge_counts(rec)
+            rec.seal_after_failure()
+
+    def close(self) -> None:
+        self.close_segment()
+
+    @property
+    def frames_recorded(self) -> int:
+        live = self._current.counts.get(IMAGE_TOPIC, 0) if self._current else 0
+        return self.counts.get(IMAGE_TOPIC, 0) + live

@@ -1,0 +1,68 @@
+"""Keeping devices alive: a read that reconnects a failed device with backoff, and says so."""
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from typing import Callable
+
+from drivers.base import Device, DeviceError, EndOfStream
+
+
+class DeviceGaveUp(DeviceError):
+    """A device failed and could not be reopened within the allowed time."""
+
+
+class SupervisedDevice:
+    """Wraps a driver's ``read``: on a device failure, close it and reopen it with exponential
+    backoff, logging the fault and the gap as events; give up (raise DeviceGaveUp) after
+    ``give_up_after_s`` without success. ``EndOfStream`` passes through: it is not a failure."""
+
+    def __init__(self, device: Device, name: str, *, event: Callable[[str, str, str], None],
+                 stop: threading.Event, first_backoff_s: float = 0.25, max_backoff_s: float = 4.0,
+                 give_up_after_s: float = 60.0) -> None:
+        self.device = device
+        self.name = name
+        self._event = event
+        self._stop = stop
+        self.first_backoff_s = first_backoff_s
+        self.max_backoff_s = max_backoff_s
+        self.give_up_after_s = give_up_after_s
+        self.restarts = 0
+        self.last_error: str | None = None
+
+    def read(self, timeout: float):
+        try:
+            return self.device.read(timeout=timeout)
+        except EndOfStream:
+            raise
+        except (DeviceError, OSError) as err:
+            self._recover(err)
+            return None
+
+    def _recover(self, err: BaseException) -> None:
+        self.last_error = f"{type(err).__name__}: {err}"
+        failed_at = time.monotonic()
+        self._event("fault", self.name, f"{self.name} failed ({self.last_error}); reconnecting")
+        delay = self.first_backoff_s
+        while not self._stop.is_set():
+            with contextlib.suppress(Exception):
+                self.device.close()
+            if self._stop.wait(delay):
+                return
+            try:
+                self.device.open()
+            except (DeviceError, OSError) as again:
+                self.last_error = f"{type(again).__name__}: {again}"
+                if time.monotonic() - failed_at > self.give_up_after_s:
+                    raise DeviceGaveUp(
+                        f"{self.name} could not be reopened for {self.give_up_after_s:.0f} s "
+                        f"(last error: {self.last_error}); check the cable, power and device "
+                        "path, then start the run again") from again
+                delay = min(2 * delay, self.max_backoff_s)
+                continue
+            self.restarts += 1
+            gap = time.monotonic() - failed_at
+            self._event("reconnected", self.name,
+                        f"{self.name} reconnected after a gap of {gap:.2f} s (restart {self.restarts})")
+            return

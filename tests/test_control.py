@@ -1,0 +1,141 @@
+"""Control of a running daemon: ctl over the Unix socket, recording segments, SIGHUP reload."""
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import stat
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from daemon.control import ControlError, send_command
+from daemon.mcap_log import EVENTS_TOPIC, IMAGE_TOPIC, RESULTS_TOPIC, run_files
+from rundata import RunLog, demo_config, strainwatch
+
+
+def _wait_for(pred, timeout=60.0, what="condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _status(sock):
+    return send_command({"cmd": "status"}, path=sock)["status"]
+
+
+@pytest.fixture(scope="module")
+def controlled_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ctl")
+    cfg = demo_config(tmp, grid=False, speed=5.0)
+    sock, out = tmp / "ctl.sock", tmp / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "daemon.cli", "run", "-c", str(cfg), "--headless",
+                             "--out", str(out), "--socket", str(sock)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        _wait_for(lambda: sock.exists() and _status(sock)["frames_analysed"] >= 3, 120, "frames")
+        steps = {"socket_mode": stat.S_IMODE(os.stat(sock).st_mode)}
+        steps["status"] = _status(sock)
+        assert send_command({"cmd": "mark", "text": "first crack heard"}, path=sock)["ok"]
+        steps["tare"] = send_command({"cmd": "tare"}, path=sock)
+        frames_at_tare = _status(sock)["frames_analysed"]
+        _wait_for(lambda: _status(sock)["frames_analysed"] >= frames_at_tare + 3, 60, "frames")
+        steps["stop"] = send_command({"cmd": "stop"}, path=sock)
+        _wait_for(lambda: not _status(sock)["recording"], 10, "recording to stop")
+        time.sleep(1.0)
+        steps["start"] = send_command({"cmd": "start"}, path=sock)
+        _wait_for(lambda: _status(sock)["recording"], 10, "recording to start")
+        steps["snapshot"] = send_command({"cmd": "snapshot"}, path=sock)
+        steps["reference"] = send_command({"cmd": "reference"}, path=sock)
+        analysed = _status(sock)["frames_analysed"]
+        _wait_for(lambda: _status(sock)["frames_analysed"] >= analysed + 3, 60, "frames")
+        steps["bad"] = send_command({"cmd": "mark"}, path=sock)
+        # SIGHUP: a display change is applied, a tracking change refused
+        changed = yaml.safe_load(cfg.read_text())
+        changed["display"]["jpeg_quality"] = 50
+        changed["tracking"]["search_radius"] = 12
+        cfg.write_text(yaml.safe_dump(changed))
+        proc.send_signal(signal.SIGHUP)
+        time.sleep(1.5)
+        proc.send_signal(signal.SIGTERM)
+        text, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, text
+    return out, sock, steps, text
+
+
+def test_socket_is_owner_only_and_removed_at_exit(controlled_run):
+    out, sock, steps, _ = controlled_run
+    assert steps["socket_mode"] == 0o600
+    assert not sock.exists()
+    with pytest.raises(ControlError, match="no strainwatch daemon is running"):
+        send_command({"cmd": "status"}, path=sock)
+
+
+def test_status_reports_rates_queues_and_disk(controlled_run):
+    st = controlled_run[2]["status"]
+    assert st["recording"] and st["frames_captured"] >= st["frames_analysed"] >= 3
+    assert 25 < st["load_rate_hz"] < 75  # the simulated UTM streams at 50 Hz
+    assert st["disk_free_mb"] > 0 and st["queue_record"] >= 0
+    assert st["clock_fit"]["a"] == pytest.approx(1 / 5.0, rel=1e-3)  # device time is test time, 5x
+
+
+def test_stop_and_start_make_a_new_segment_and_replay_takes_the_folder(controlled_run, tmp_path):
+    out, _, steps, _ = controlled_run
+    assert steps["stop"]["ok"] and steps["start"]["ok"]
+    files = run_files(out)
+    assert [f.name for f in files] == ["run.mcap", "run-0001.mcap"]
+    first, second = RunLog(files[0]), RunLog(files[1])
+    assert first.metadata["strainwatch.segment"]["index"] == "0"
+    assert second.metadata["strainwatch.segment"]["index"] == "1"
+    assert "config_yaml" in second.metadata["strainwatch.run"]  # each segment explains itself
+    gap_s = (second.log_times[IMAGE_TOPIC][0] - first.log_times[IMAGE_TOPIC][-1]) / 1e9
+    assert gap_s >= 0.9  # nothing recorded while stopped
+    r = strainwatch("export", str(out), "--csv", str(tmp_path / "all.csv"))
+    assert r.returncode == 0, r.stderr
+    rows = list(csv.DictReader(open(tmp_path / "all.csv")))
+    assert len(rows) == first.counts[RESULTS_TOPIC] + second.counts[RESULTS_TOPIC]
+    r = strainwatch("replay", str(out), "--save", str(tmp_path / "all.rrd"))
+    assert r.returncode == 0, r.stderr
+
+
+def test_mark_tare_reference_and_snapshot_are_recorded(controlled_run):
+    out, _, steps, _ = controlled_run
+    events = [e for f in run_files(out) for e in RunLog(f).messages[EVENTS_TOPIC]]
+    texts = [(e["kind"], e["text"]) for e in events]
+    assert ("mark", "first crack heard") in texts
+    tare_n = steps["tare"]["tare_n"]
+    assert tare_n > 100  # the specimen was already loaded
+    assert any(k == "tare" for k, _ in texts) and any(k == "reference" for k, _ in texts)
+    results = [r for f in run_files(out) for r in RunLog(f).messages[RESULTS_TOPIC]]
+    tared = [r for r in results if r["tare_n"] == tare_n]
+    assert tared and all(r["load_n"] < 1000 for r in tared[:2])  # net of the tare just after it
+    ref_frame = next(int(t.split()[1]) for k, t in texts if k == "reference")
+    after = [r for r in results if r["frame"] >= ref_frame]
+    assert abs(after[0]["extensometer"]["strain"]) < 1e-4  # a new reference: strain restarts at 0
+    png, js = steps["snapshot"]["files"]
+    assert os.path.getsize(png) > 10000 and os.path.exists(js)
+    assert steps["bad"] == {"ok": False, "error": 'mark needs a text: strainwatch ctl mark "yield seen"'}
+
+
+def test_sighup_applies_display_changes_and_refuses_the_rest(controlled_run):
+    out, _, _, text = controlled_run
+    events = [e for f in run_files(out) for e in RunLog(f).messages[EVENTS_TOPIC]]
+    reload = [e["text"] for e in events if e["kind"] == "config"]
+    assert reload and "applied display" in reload[0] and "refused tracking" in reload[0]
+    assert "config reloaded" in text
+
+
+def test_ctl_without_a_daemon_says_so(tmp_path):
+    r = strainwatch("ctl", "status", "--socket", str(tmp_path / "none.sock"))
+    assert r.returncode == 2 and "no strainwatch daemon is running" in r.stderr
