@@ -59,11 +59,16 @@ def lower_envelope_fit(device_t: np.ndarray, host_t: np.ndarray) -> tuple[float,
 class DeviceClock:
     """Online mapping of device time to host time over a sliding window of recent samples.
 
-    ``host_time(d)`` is None until two samples at distinct device times have arrived; then the
-    lower-envelope fit of the last ``window`` samples, refreshed every ``refit_every`` samples.
+    ``host_time(d)`` is None until ``min_samples`` samples spanning ``min_span_s`` of host time
+    have arrived (a line through the first two or three points can be far off: its slope is
+    set by their latencies); then the lower-envelope fit of the last ``window`` samples,
+    refreshed every ``refit_every`` samples.
     """
 
-    def __init__(self, *, window: int = 1500, refit_every: int = 10) -> None:
+    def __init__(self, *, window: int = 1500, refit_every: int = 10, min_samples: int = 20,
+                 min_span_s: float = 1.0) -> None:
+        self.min_samples = min_samples
+        self.min_span_s = min_span_s
         self._d: deque[float] = deque(maxlen=window)
         self._h: deque[float] = deque(maxlen=window)
         self._refit_every = refit_every
@@ -81,6 +86,8 @@ class DeviceClock:
         self._d.append(device_time)
         self._h.append(host_time)
         self._since += 1
+        if len(self._d) < self.min_samples or self._h[-1] - self._h[0] < self.min_span_s:
+            return
         if self.fit is None or self._since >= self._refit_every:
             try:
                 self.fit = lower_envelope_fit(np.fromiter(self._d, float), np.fromiter(self._h, float))

@@ -33,6 +33,7 @@ class LoadConfig(_Strict):
     profile: str = Field(default="strainwatch-sim", description="line profile of the device")
     rate_hz: float = Field(default=50.0, gt=0, le=2000, description="simulated UTM only")
     garbage_rate: float = Field(default=0.0, ge=0, le=1, description="simulated UTM only")
+    unplug_after_s: float | None = Field(default=None, gt=0, description="simulated UTM fault knob")
 
 
 class SimulationConfig(_Strict):

@@ -169,7 +169,13 @@ class Run:
         while True:
             # After the stop, keep draining until the source has nothing more: no sample lost.
             stopping = self._load_stop.is_set()
-            sample = link.read(timeout=0.0 if stopping else 0.2)
+            try:
+                sample = link.read(timeout=0.0 if stopping else 0.2)
+            except EndOfStream as end:  # a finite source (the simulated UTM) has said all
+                for t, kind, text in src.events():
+                    self.event(kind, "load", text, host_time=t)
+                self.event("end", "load", f"load source finished: {end}")
+                return
             for t, kind, text in src.events():
                 self.event(kind, "load", text, host_time=t)
             if sample is None:

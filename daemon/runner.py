@@ -141,7 +141,8 @@ def execute(config: RunConfig, *, out_dir: Path, sink: Sink, max_frames: int | N
     if config.load.url:
         load = open_load_source(config.load.url, baudrate=config.load.baudrate,
                                 profile=config.load.profile, rig=rig, rate_hz=config.load.rate_hz,
-                                garbage_rate=config.load.garbage_rate)
+                                garbage_rate=config.load.garbage_rate,
+                                unplug_after_s=config.load.unplug_after_s)
     rec, served = open_recording(sink, rrd_path)
     if served is not None:
         print(f"Rerun web viewer: open {served.web_url}", flush=True)

@@ -15,11 +15,12 @@ class DeviceGaveUp(DeviceError):
 
 class SupervisedDevice:
     """Wraps a driver's ``read``: on a device failure, close it and reopen it with exponential
-    backoff, logging the fault and the gap as events; give up (raise DeviceGaveUp) after
+    backoff capped at ``max_backoff_s`` (so a device is back within that long of being plugged
+    in again; an open attempt is cheap), logging the fault and the gap as events; give up (raise DeviceGaveUp) after
     ``give_up_after_s`` without success. ``EndOfStream`` passes through: it is not a failure."""
 
     def __init__(self, device: Device, name: str, *, event: Callable[[str, str, str], None],
-                 stop: threading.Event, first_backoff_s: float = 0.25, max_backoff_s: float = 4.0,
+                 stop: threading.Event, first_backoff_s: float = 0.25, max_backoff_s: float = 1.0,
                  give_up_after_s: float = 60.0) -> None:
         self.device = device
         self.name = name

@@ -2,6 +2,7 @@
 
 Cameras
     ``sim://tensile?fps=10&mode=fast&noise=2&width=1280&height=800`` the simulated rig's camera
+        (fault knobs: ``drop_rate``, ``jitter`` s, ``unplug_at`` / ``unplug_for`` s)
     ``file:///path/to/folder_or_video?pace=recorded&fps=2&loop=0``  a recorded test
 Load sources
     ``sim://utm``                      the simulated UTM, over a real pseudo-terminal
@@ -40,7 +41,8 @@ def camera_model_overrides(url: str) -> dict:
 
 
 _SIM_CAMERA_OPTIONS = {"fps": float, "mode": str, "noise": float, "seed": int, "width": int,
-                       "height": int, "drop_rate": float, "jitter": float}
+                       "height": int, "drop_rate": float, "jitter": float, "unplug_at": float,
+                       "unplug_for": float}
 
 
 def open_camera(url: str, *, rig=None) -> Camera:
@@ -54,10 +56,16 @@ def open_camera(url: str, *, rig=None) -> Camera:
         from drivers.simulated.camera import SimulatedCamera
 
         q = _query(url, _SIM_CAMERA_OPTIONS)
-        return SimulatedCamera(rig.model, rig.clock, fps=q.get("fps", 10.0),
-                               mode=q.get("mode", "fast"), noise_sigma=q.get("noise", 2.0),
-                               seed=q.get("seed", rig.model.seed),
-                               drop_rate=q.get("drop_rate", 0.0), jitter_s=q.get("jitter", 0.0))
+        camera = SimulatedCamera(rig.model, rig.clock, fps=q.get("fps", 10.0),
+                                 mode=q.get("mode", "fast"), noise_sigma=q.get("noise", 2.0),
+                                 seed=q.get("seed", rig.model.seed),
+                                 drop_rate=q.get("drop_rate", 0.0), jitter_s=q.get("jitter", 0.0))
+        if "unplug_at" in q:  # fault knob: the cable pulled, and plugged back after unplug_for s
+            from drivers.simulated.faults import UnpluggedCamera
+
+            camera = UnpluggedCamera(camera, unplug_at_s=q["unplug_at"],
+                                     unplug_for_s=q.get("unplug_for", 2.0))
+        return camera
     if parts.scheme == "file":
         from drivers.file_camera import FileCamera
 
@@ -70,7 +78,8 @@ def open_camera(url: str, *, rig=None) -> Camera:
 
 
 def open_load_source(url: str, *, baudrate: int = 115200, profile: str = "strainwatch-sim",
-                     rig=None, rate_hz: float = 50.0, garbage_rate: float = 0.0) -> LoadSource:
+                     rig=None, rate_hz: float = 50.0, garbage_rate: float = 0.0,
+                     unplug_after_s: float | None = None) -> LoadSource:
     """A load source for ``url`` (not yet opened)."""
     if url.startswith("sim://"):
         if url.rstrip("/") != "sim://utm":
@@ -80,7 +89,8 @@ def open_load_source(url: str, *, baudrate: int = 115200, profile: str = "strain
         from drivers.simulated.utm import SimulatedUTM
 
         return SimulatedUTM(rig.model, rig.clock, rate_hz=rate_hz, baudrate=baudrate,
-                            garbage_rate=garbage_rate, seed=rig.model.seed)
+                            garbage_rate=garbage_rate, seed=rig.model.seed, wait_ready=True,
+                            unplug_after_s=unplug_after_s)
     from drivers.serial_load import SerialLoadSource
 
     return SerialLoadSource(url, baudrate=baudrate, profile=profile)

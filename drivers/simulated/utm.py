@@ -1,0 +1,487 @@
+"""The simulated UTM: a separate process that streams load and crosshead lines over a real pty.
+
+Run as ``python -m drivers.simulated.utm --fd N --model-json '{...}' --t0 T --speed S`` with ``N``
+the master side of a pseudo-terminal: it writes ``t=12.3456 F=1234.567N X=1.23456mm`` + CRLF
+lines (the ``strainwatch-sim`` line profile) at ``--rate`` Hz of wall time, each for the model's
+load and crosshead at the test time the line carries. Ptys do not pace bytes, so the simulator
+does: a line of L bytes occupies the wire for ``10 L / baud`` s (8N1), and is written when its
+last byte would have arrived. If the wire is still busy at the next tick, that tick is skipped, as
+a real controller streaming faster than its baud rate allows would. If nobody reads the port and
+the pty buffer fills, lines are dropped (counted), as bytes are lost on a real serial line.
+
+It prints ``ready`` on stdout once it has started (importing the model takes about a second),
+streams from test time 0 to the end of the test (``duration_s``), lingers briefly so the reader
+drains the last lines, prints a one-line JSON report on stdout, and exits 0. It exits early when
+its parent dies or the pty goes away.
+
+:class:`SimulatedUTM` is the :class:`~drivers.base.LoadSource` that runs this process behind
+``os.openpty()`` and reads the slave side with :class:`~drivers.serial_load.SerialLoadSource`, so
+the daemon reads it through pyserial exactly as it would read a real port.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import select
+import subprocess
+import sys
+import time
+import tty
+from typing import Any
+
+from drivers.base import (
+    DeviceConfigError, DeviceDisconnected, DeviceError, EndOfStream, LoadSample, LoadSource,
+)
+from drivers.serial_load import SerialLoadSource
+
+__all__ = ["SimulatedUTM", "format_line", "main"]
+
+# the parent as early as possible: the heavy imports below may outlast a parent that dies fast
+_PARENT_AT_START = os.getppid()
+
+BITS_PER_BYTE = 10  # 8N1: start bit, 8 data bits, stop bit
+BANNER_LINES = (b"StrainWatch simulated UTM controller, firmware 1.0\r\n", b"Load cell 50 kN ready\r\n")
+
+
+def format_line(model: Any, test_time: float) -> bytes:
+    """The line the simulated UTM sends for ``test_time``.
+
+    The model is evaluated at the printed (rounded) time, so a reader that evaluates the model at
+    the device time it parsed gets exactly the printed load and crosshead.
+    """
+    t_text = f"{test_time:.4f}"
+    t_printed = float(t_text)
+    load = model.load_n(t_printed)
+    cross = model.crosshead_mm(t_printed)
+    return f"t={t_text} F={float(load):.3f}N X={float(cross):.5f}mm\r\n".encode("ascii")
+
+
+_NOISE = [b for b in range(256) if b not in (0x0A, 0x0D)]
+_VISIBLE = [b for b in _NOISE if not bytes([b]).isspace()]
+
+
+def _garbage_line(rng: random.Random) -> bytes:
+    # noise bytes, never CR or LF and never all blank, so every one counts as one garbage line
+    body = [rng.choice(_NOISE) for _ in range(rng.randint(2, 40))]
+    body.insert(rng.randint(0, len(body)), rng.choice(_VISIBLE))
+    return bytes(body) + b"\r\n"
+
+
+class _Wire:
+    """Write lines to the pty master paced at the baud rate; drop what does not fit."""
+
+    def __init__(self, fd: int, baud: int) -> None:
+        self.fd = fd
+        self.byte_time = BITS_PER_BYTE / baud
+        self.free_at = time.monotonic()
+        self.dropped_lines = 0
+        os.set_blocking(fd, False)
+
+    def send(self, data: bytes, *, not_before: float) -> bool:
+        """Send ``data`` as if transmitted from ``not_before``; returns False if it was dropped."""
+        start = max(not_before, self.free_at)
+        end = start + len(data) * self.byte_time
+        _sleep_until(end)
+        self.free_at = end
+        try:
+            written = os.write(self.fd, data)
+        except BlockingIOError:
+            self.dropped_lines += 1
+            return False
+        if written < len(data):  # buffer filled mid-line: the rest is lost, as on a real line
+            self.dropped_lines += 1
+            return False
+        return True
+
+
+def _sleep_until(t: float) -> None:
+    while True:
+        remaining = t - time.monotonic()
+        if remaining <= 0:
+            return
+        time.sleep(remaining)
+
+
+def run_simulator(args: argparse.Namespace) -> dict[str, Any]:
+    """Stream the test; returns the report printed at exit."""
+    from drivers.simulated.clock import TestClock
+    from drivers.simulated.tensile import TensileTestModel
+
+    model = TensileTestModel(**json.loads(args.model_json))
+    clock = TestClock(t0=args.t0, speed=args.speed)
+    rng = random.Random(args.seed)
+    wire = _Wire(args.fd, args.baud)
+    parent = args.parent_pid if args.parent_pid is not None else _PARENT_AT_START
+    report: dict[str, Any] = {
+        "lines": 0, "garbage_lines": 0, "partial_lines": 0, "banner_lines": 0, "overload_lines": 0,
+        "skipped_ticks": 0, "dropped_lines": 0, "first_t": None, "last_t": None,
+        "end": "test-finished",
+    }
+    print("ready", flush=True)  # imports done: SimulatedUTM.open(wait_ready=True) returns now
+    if args.partial_first_line:
+        # the port was opened in the middle of a line: only its tail arrives
+        line = format_line(model, 0.0)
+        wire.send(line[len(line) // 2:], not_before=time.monotonic())
+        report["partial_lines"] = 1
+    if args.banner:
+        for line in BANNER_LINES:
+            wire.send(line, not_before=time.monotonic())
+            report["banner_lines"] += 1
+    period = 1.0 / args.rate
+    start = max(time.monotonic(), clock.host_time(0.0))
+    unplug_at = None if args.unplug_after is None else time.monotonic() + args.unplug_after
+    tick = 0
+    try:
+        while True:
+            if unplug_at is not None and time.monotonic() >= unplug_at:
+                # the cable is pulled: the port vanishes mid-stream, no goodbye, no linger
+                report["end"] = "unplugged"
+                return report
+            due = start + tick * period
+            # wait in short slices so a dead parent is noticed even during a long lead-in
+            while due - time.monotonic() > 0.2 and os.getppid() == parent:
+                time.sleep(0.2)
+            _sleep_until(due)
+            if os.getppid() != parent:
+                report["end"] = "parent-died"
+                break
+            # the controller samples on its own crystal: at the tick, however late the OS woke us
+            sampled = due
+            t = clock.test_time(sampled)
+            if t > model.duration_s:
+                break
+            if tick > 0 and args.garbage_rate > 0 and rng.random() < args.garbage_rate:
+                if wire.send(_garbage_line(rng), not_before=sampled):
+                    report["garbage_lines"] += 1
+            line = format_line(model, max(0.0, t))
+            t_printed = float(line[2:line.index(b" ")])
+            if args.overload_n is not None and abs(model.load_n(t_printed)) > args.overload_n:
+                # past the load cell's range the controller reports overload, not a value
+                if wire.send(b"OVERLOAD\r\n", not_before=sampled):
+                    report["overload_lines"] += 1
+            elif wire.send(line, not_before=sampled):
+                report["lines"] += 1
+                report["last_t"] = t_printed
+                if report["first_t"] is None:
+                    report["first_t"] = t_printed
+            # skip ticks the wire had no room for
+            next_tick = tick + 1
+            while start + next_tick * period < wire.free_at:
+                next_tick += 1
+                report["skipped_ticks"] += 1
+            tick = next_tick
+    except OSError as exc:  # EIO: the pty went away
+        report["end"] = f"pty-closed: {exc}"
+    report["dropped_lines"] = wire.dropped_lines
+    time.sleep(args.linger)  # let the reader drain the pty before the hang-up
+    return report
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m drivers.simulated.utm",
+        description="Simulated UTM: stream load/crosshead lines to a pty master fd.",
+    )
+    p.add_argument("--fd", type=int, required=True, help="pty master file descriptor to write to")
+    p.add_argument("--model-json", required=True, help="TensileTestModel.to_dict() as JSON")
+    p.add_argument("--t0", type=float, required=True, help="time.monotonic() at test time 0")
+    p.add_argument("--speed", type=float, default=1.0, help="test seconds per wall second")
+    p.add_argument("--rate", type=float, default=50.0, help="lines per wall second")
+    p.add_argument("--baud", type=int, default=115200, help="line speed that paces the bytes")
+    p.add_argument("--garbage-rate", type=float, default=0.0,
+                   help="probability of a garbage line before each good line")
+    p.add_argument("--seed", type=int, default=0, help="seed of the fault knobs")
+    p.add_argument("--banner", action="store_true", help="send a boot banner first")
+    p.add_argument("--partial-first-line", action="store_true",
+                   help="send the tail of a line first, as if the port opened mid-line")
+    p.add_argument("--overload-n", type=float, default=None,
+                   help="send OVERLOAD instead of the reading while |load| exceeds this, N")
+    p.add_argument("--parent-pid", type=int, default=None,
+                   help="exit when this process is no longer our parent (default: the parent "
+                        "at start-up)")
+    p.add_argument("--unplug-after", type=float, default=None,
+                   help="fault knob: vanish after this many wall seconds, as a pulled cable does")
+    p.add_argument("--linger", type=float, default=0.3,
+                   help="wall seconds to stay after the last line before exiting")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.rate <= 0 or args.baud <= 0 or not 0.0 <= args.garbage_rate <= 1.0:
+        print("rate and baud must be > 0, garbage-rate within [0, 1]", file=sys.stderr)
+        return 2
+    report = run_simulator(args)
+    print(json.dumps(report), flush=True)
+    return 3 if report["end"] == "unplugged" else 0
+
+
+class SimulatedUTM(LoadSource):
+    """A simulated UTM on a real pseudo-terminal, read with pyserial.
+
+    Parameters
+    ----------
+    model : TensileTestModel
+        The test whose load and crosshead are streamed.
+    clock : TestClock
+        The rig's test clock (shared with the simulated camera).
+    rate_hz : float
+        Lines per wall second.
+    baudrate : int
+        Line speed the simulator paces its bytes at.
+    garbage_rate : float
+        Probability of a garbage line before each good line.
+    partial_first_line : bool
+        Start with the tail of a line, as a port opened mid-line does.
+    banner : bool
+        Send a two-line boot banner first.
+    seed : int
+        Seed of the fault knobs.
+    overload_n : float or None
+        Load cell range: while |load| exceeds it the simulator sends ``OVERLOAD`` lines.
+    queue_size : int
+        Samples held for the consumer.
+    start_timeout_s : float
+        With ``wait_ready``, how long ``open`` waits for the simulator process to start.
+    wait_ready : bool
+        Make ``open`` block until the simulator has started (it imports the model: about 1 s) and
+        raise DeviceError there if it cannot start. Without it, ``open`` returns at once and a
+        simulator that fails to start shows as DeviceDisconnected at ``read``. Either way, give
+        the rig's clock a lead longer than the start-up for the stream to begin at t = 0.
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        clock: Any,
+        *,
+        rate_hz: float = 50.0,
+        baudrate: int = 115200,
+        garbage_rate: float = 0.0,
+        partial_first_line: bool = True,
+        banner: bool = False,
+        seed: int = 0,
+        queue_size: int = 10000,
+        start_timeout_s: float = 30.0,
+        wait_ready: bool = False,
+        overload_n: float | None = None,
+        unplug_after_s: float | None = None,
+    ) -> None:
+        super().__init__()
+        if rate_hz <= 0:
+            raise DeviceConfigError(f"rate_hz must be > 0 lines per second, got {rate_hz}")
+        if baudrate <= 0:
+            raise DeviceConfigError(f"baudrate must be > 0, got {baudrate}")
+        if not 0.0 <= garbage_rate <= 1.0:
+            raise DeviceConfigError(f"garbage_rate is a probability in [0, 1], got {garbage_rate}")
+        self.model = model
+        self.clock = clock
+        self.rate_hz = float(rate_hz)
+        self.baudrate = int(baudrate)
+        self.garbage_rate = float(garbage_rate)
+        self.partial_first_line = partial_first_line
+        self.banner = banner
+        self.seed = int(seed)
+        self.queue_size = queue_size
+        self.start_timeout_s = float(start_timeout_s)
+        self.wait_ready = wait_ready
+        self.overload_n = None if overload_n is None else float(overload_n)
+        #: fault knob, one-shot: the first simulator vanishes after this many seconds; reopening
+        #: (what a supervisor does after an unplug) starts a new one that stays — the re-plug.
+        self._unplug_after_s = unplug_after_s
+        self.pty_path: str | None = None
+        self._proc: subprocess.Popen | None = None
+        self._reader: SerialLoadSource | None = None
+        self._report: dict[str, Any] | None = None
+        self._stderr = ""
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._proc is None else self._proc.pid
+
+    def _do_open(self) -> None:
+        master, slave = os.openpty()
+        try:
+            tty.setraw(slave)
+            self.pty_path = os.ttyname(slave)
+            # the reader listens before the simulator starts, so no byte is missed
+            self._reader = SerialLoadSource(
+                self.pty_path, baudrate=self.baudrate, profile="strainwatch-sim",
+                queue_size=self.queue_size, reconnect=False,
+            )
+            self._reader.open()
+            cmd = [
+                sys.executable, "-m", "drivers.simulated.utm",
+                "--fd", str(master),
+                "--model-json", json.dumps(self.model.to_dict()),
+                "--t0", repr(float(self.clock.t0)),
+                "--speed", repr(float(self.clock.speed)),
+                "--rate", repr(self.rate_hz),
+                "--baud", str(self.baudrate),
+                "--garbage-rate", repr(self.garbage_rate),
+                "--seed", str(self.seed),
+                "--parent-pid", str(os.getpid()),
+            ]
+            if self.banner:
+                cmd.append("--banner")
+            if self.overload_n is not None:
+                cmd += ["--overload-n", repr(self.overload_n)]
+            if self.partial_first_line:
+                cmd.append("--partial-first-line")
+            if self._unplug_after_s is not None:
+                cmd += ["--unplug-after", repr(float(self._unplug_after_s))]
+                self._unplug_after_s = None
+            self._report = None
+            self._proc = subprocess.Popen(
+                cmd, pass_fds=(master,), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                stdin=subprocess.DEVNULL,
+            )
+        except BaseException:
+            if self._reader is not None:
+                self._reader.close()
+            os.close(master)
+            os.close(slave)
+            raise
+        # only the simulator holds the master now: when it exits, the port hangs up
+        os.close(master)
+        os.close(slave)
+        if self.wait_ready:
+            self._wait_ready()
+
+    def _wait_ready(self) -> None:
+        """Block until the simulator has started (its imports take about a second)."""
+        proc = self._proc
+        deadline = time.monotonic() + self.start_timeout_s
+        line = b""
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([proc.stdout], [], [], 0.1)
+            if ready:
+                line = proc.stdout.readline()
+                break
+            if proc.poll() is not None:
+                break
+        if line.strip() == b"ready":
+            return
+        self._reader.close()
+        self._stop_process()
+        tail = " | ".join(self._stderr.strip().splitlines()[-3:])
+        raise DeviceError(
+            f"the simulated UTM process did not start within {self.start_timeout_s:g} s "
+            f"(exit code {proc.returncode}){': ' + tail if tail else ''}"
+        )
+
+    def _do_close(self) -> None:
+        if self._reader is not None:
+            self._reader.close()
+        self._stop_process()
+
+    def _stop_process(self) -> None:
+        proc = self._proc
+        if proc is None:
+            return
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=2.0)
+        self._collect_output()
+
+    def _collect_output(self) -> tuple[str, str]:
+        proc = self._proc
+        if proc is None or proc.returncode is None:
+            return "", ""
+        try:
+            out, err = proc.communicate(timeout=2.0)
+        except (ValueError, subprocess.TimeoutExpired):  # already collected
+            out, err = b"", b""
+        out_text, err_text = out.decode(errors="replace"), err.decode(errors="replace")
+        if self._report is None and out_text.strip():
+            try:
+                self._report = json.loads(out_text.strip().splitlines()[-1])
+            except json.JSONDecodeError:
+                pass
+        self._stderr += err_text
+        return out_text, err_text
+
+    def simulator_report(self) -> dict[str, Any] | None:
+        """What the simulator says it sent (lines, garbage, partial, banner, dropped), once it exited."""
+        return self._report
+
+    def read(self, timeout: float = 1.0) -> LoadSample | None:
+        """The next sample, None on timeout.
+
+        Raises
+        ------
+        EndOfStream
+            The simulated test ended and every line was read.
+        DeviceDisconnected
+            The simulator process died (its exit code and last error lines are in the message).
+        """
+        if self._reader is None or not self.is_open:
+            raise DeviceDisconnected("simulated UTM is not open: call open() first")
+        try:
+            return self._reader.read(timeout)
+        except DeviceDisconnected as exc:
+            proc = self._proc
+            try:
+                code = proc.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                code = None
+            self._collect_output()
+            if code == 0 and self._report and self._report.get("end") == "test-finished":
+                raise EndOfStream(
+                    f"simulated test finished at t={self._report.get('last_t')} s"
+                ) from None
+            if code is None:
+                raise DeviceDisconnected(
+                    f"reading the simulated UTM on {self.pty_path} stopped while its process "
+                    f"{proc.pid} still runs: {exc}"
+                ) from exc
+            tail = " | ".join(self._stderr.strip().splitlines()[-3:])
+            raise DeviceDisconnected(
+                f"simulated UTM process {proc.pid} on {self.pty_path} exited with code {code}"
+                f"{': ' + tail if tail else ''}"
+            ) from exc
+
+    def events(self) -> list[tuple[float, str, str]]:
+        """Reader events; the hang-up after a normally finished test is ``end-of-test``."""
+        if self._reader is None:
+            return []
+        events = self._reader.events()
+        if any(kind == "disconnected" for _, kind, _ in events) and self._proc is not None:
+            try:
+                code = self._proc.wait(timeout=1.0)
+            except subprocess.TimeoutExpired:
+                code = None
+            if code == 0:
+                events = [(t, "end-of-test" if kind == "disconnected" else kind, text)
+                          for t, kind, text in events]
+        return events
+
+    @property
+    def counters(self):
+        return None if self._reader is None else self._reader.counters
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "driver": type(self).__name__,
+            "pty": self.pty_path,
+            "pid": self.pid,
+            "rate_hz": self.rate_hz,
+            "baudrate": self.baudrate,
+            "garbage_rate": self.garbage_rate,
+            "partial_first_line": self.partial_first_line,
+            "banner": self.banner,
+            "overload_n": self.overload_n,
+            "seed": self.seed,
+            "clock": {"t0": self.clock.t0, "speed": self.clock.speed},
+            "reader": None if self._reader is None else self._reader.describe(),
+        }
+
+
+if __name__ == "__main__":
+    sys.exit(main())
