@@ -101,6 +101,8 @@ class DisplayConfig(_Strict):
     #: The live view gets JPEG frames (small, fast); the MCAP keeps the lossless original.
     jpeg_quality: int = Field(default=75, ge=10, le=100)
     grid_arrow_scale: float = Field(default=1.0, gt=0, description="displacement arrow magnification")
+    #: The live view never shows a frame older than this: it skips pictures to catch up.
+    max_lag_s: float = Field(default=2.0, gt=0)
 
 
 class RunConfig(_Strict):

@@ -310,12 +310,13 @@ class Run:
                        + (f": {path}" if path else ""))
 
     def _show(self) -> None:
-        view, jq = self.view, self.config.display.jpeg_quality
+        view = self.view
         while True:
             item = self._view_q.get()
             if item is END:
                 return
             kind, obj = item
+            jq = self.config.display.jpeg_quality  # may change on SIGHUP
             if kind == "load":
                 view.load(self.test_time(obj.host_time), obj.load_n, obj.position_mm)
             elif kind == "event":
@@ -324,8 +325,13 @@ class Run:
                 view.status(self.test_time(obj["host_time"]), obj)
             elif kind == "result":
                 frame, r = obj
+                # Behind by more than the bound: show the numbers, skip the picture, catch up.
+                late = time.monotonic() - frame.host_time > self.config.display.max_lag_s
+                if late:
+                    self.summary.dropped["view_images_late"] = \
+                        self.summary.dropped.get("view_images_late", 0) + 1
                 view.frame(frame=r.frame, test_time=r.test_time,
-                           jpeg=encode_image(frame.image, "jpeg", jpeg_quality=jq),
+                           jpeg=None if late else encode_image(frame.image, "jpeg", jpeg_quality=jq),
                            points=r.points, u=r.u, v=r.v, status=r.status,
                            extensometer=r.extensometer, load_n=r.load_n)
 
