@@ -1,0 +1,613 @@
+"""A seeded model of a uniaxial tensile test on a speckled dog-bone, known exactly at every instant.
+
+The simulated camera renders this specimen, the simulated UTM reports its load and crosshead
+position, and tests compare measurements with it. Everything follows from one frozen
+:class:`TensileTestModel` whose fields are plain numbers, so it crosses process boundaries as JSON
+(``TensileTestModel(**json.loads(model.to_json()))`` rebuilds it exactly).
+
+Geometry (reference image, pixels; the camera is on its side so the loading axis is image x)::
+
+      fixed jaw face                                                    moving jaw face
+          |  grip  | fillet |        parallel (gauge) section        | fillet |  grip  |
+          |        \\________|________________________________________|________/        |
+    axis_y - - - - - - - - - - - - - - - -x_c - - - - - - - - - - - - - - - - - - - - - -
+          |        /~~~~~~~~|~~~~~ standard gauge length L0 ~~~~~~~~~~~|~~~~~~~~\\        |
+
+The left jaw is fixed (u = 0 at its face; beyond it the formula goes on with the grip's tiny
+elastic strain, under 0.05 px); the right jaw moves with the crosshead.
+
+Axial engineering strain field (reference x only), linear in four amplitudes of test time::
+
+    eps(X, t) = a_g(t) + (a_e(t) - a_g(t) + a_p(t)) * S(X) + a_n(t) * G(X)
+
+``S`` is the parallel-section indicator (a difference of two erf steps of width ``transition_mm``),
+``G`` a Gaussian necking band; ``a_g`` is the elastic strain of the wide grips, ``a_e`` of the gauge
+section, ``a_p`` the uniform plastic strain and ``a_n`` the neck amplitude. The integrals of
+``S`` and ``G`` are closed forms (``int erf = z erf z + exp(-z^2)/sqrt(pi)``), so the axial
+displacement ``u(X) = int_{X_fixed}^X eps`` is exact with no quadrature, and ``x = X + u(X)`` is
+inverted by Newton iteration (``dx/dX = 1 + eps >= 1``, so it is monotone). Transverse
+displacement ``v = (lambda_t(X) - 1) (Y - axis_y)`` with transverse stretch
+``lambda_t = (1 - nu * eps_elastic) / sqrt(1 + eps_plastic)`` (Poisson ``nu`` elastically,
+incompressible -- an effective Poisson ratio of 0.5 -- plastically).
+
+Strain history: the nominal strain (the extensometer strain over L0) is ramped at two rates, as
+ISO 6892-1 method A does (slow through the elastic range and yield, faster after the knee). The
+engineering stress follows::
+
+    elastic   sigma = E e                                   (e < sigma_y / E)
+    plastic   sigma = sigma_y + (sigma_u - sigma_y) (1 - (1 - e_p/e_pu)^m),  e = e_p + sigma/E
+    necking   sigma = sigma_u (1 - (1 - r_f) q^2),  q = (e - e_u) / (e_f - e_u)
+
+where ``e_u = uts_strain`` is the uniform strain at the ultimate stress and ``r_f`` the load at
+fracture over the peak load. During necking the uniform plastic strain is frozen at its value at the
+peak, the gauge section outside the neck unloads elastically, and the neck takes the rest of the
+elongation (``a_n`` chosen so the strain over L0 equals the nominal strain exactly; before
+necking they agree to 1e-6 of reading, the erf tails of ``S`` inside L0). The load is
+``sigma * w * t`` (MPa * mm^2 = N); the crosshead position is the elongation between the jaws
+plus ``load / machine stiffness``. Default numbers are annealed aluminium 6061-O in an ASTM E8
+sheet-type specimen (12.5 mm x 3 mm gauge, 50 mm gauge length, 57 mm parallel length).
+
+References
+----------
+.. [1] ASTM E8/E8M-22, Standard Test Methods for Tension Testing of Metallic Materials.
+.. [2] ISO 6892-1:2019, Metallic materials -- Tensile testing -- Part 1: Method of test at room
+       temperature.
+.. [3] ASM Handbook Vol. 2, "Properties of wrought aluminum alloys: 6061" (O temper: yield 55 MPa,
+       UTS 125 MPa, elongation 25-30 %).
+"""
+from __future__ import annotations
+
+import enum
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from functools import cached_property
+
+import numpy as np
+from scipy.special import erf
+
+from dic_core.synthetic import SpecklePattern, make_speckle, speckle_intensity
+
+_SQRT2 = math.sqrt(2.0)
+_SQRT_PI = math.sqrt(math.pi)
+
+
+class TestPhase(str, enum.Enum):
+    """Where a test is at a given test time."""
+
+    __test__ = False
+
+    BEFORE_TEST = "before test"
+    ELASTIC = "elastic"
+    PLASTIC = "plastic"      # uniform plastic hardening, up to the peak load
+    NECKING = "necking"      # after the peak load: strain localises, load drops
+    FRACTURED = "fractured"  # after duration_s: the specimen has broken
+
+
+def _erf_integral(z):
+    """Antiderivative of erf: z erf(z) + exp(-z^2) / sqrt(pi)."""
+    return z * erf(z) + np.exp(-z * z) / _SQRT_PI
+
+
+@dataclass(frozen=True)
+class TensileDeformation:
+    """The specimen's exact deformation at one instant (reference-image pixel coordinates).
+
+    Built by :meth:`TensileTestModel.deformation`; usable anywhere ``dic_core.synthetic``
+    deformations are (``displacement(X, Y)``, ``inverse(x, y)``).
+    """
+
+    fixed_x: float       # reference x of the fixed jaw face, where u = 0
+    gauge_left: float    # reference x of the parallel section's ends
+    gauge_right: float
+    transition: float    # erf width of the parallel-section edges, px
+    neck_x: float        # reference x of the necking band's centre
+    neck_sigma: float    # Gaussian width of the necking band, px
+    axis_y: float
+    poisson_ratio: float
+    grip_elastic: float  # a_g
+    gauge_elastic: float  # a_e
+    uniform_plastic: float  # a_p
+    neck_amplitude: float  # a_n
+    test_time: float = 0.0
+
+    # --- the axial strain field and its exact integral ---
+
+    def _s(self, X):
+        k = 1.0 / (_SQRT2 * self.transition)
+        return 0.5 * (erf((X - self.gauge_left) * k) - erf((X - self.gauge_right) * k))
+
+    def _int_s(self, X):
+        c = _SQRT2 * self.transition
+        f = lambda a: 0.5 * c * (_erf_integral((a - self.gauge_left) / c)
+                                 - _erf_integral((a - self.gauge_right) / c))
+        return f(X) - f(self.fixed_x)
+
+    def _g(self, X):
+        z = (X - self.neck_x) / self.neck_sigma
+        return np.exp(-0.5 * z * z)
+
+    def _int_g(self, X):
+        c = _SQRT2 * self.neck_sigma
+        k = self.neck_sigma * math.sqrt(math.pi / 2.0)
+        return k * (erf((X - self.neck_x) / c) - erf((self.fixed_x - self.neck_x) / c))
+
+    def elastic_strain(self, X):
+        """Elastic part of the axial engineering strain at reference x ``X``."""
+        X = np.asarray(X, dtype=float)
+        return self.grip_elastic + (self.gauge_elastic - self.grip_elastic) * self._s(X)
+
+    def plastic_strain(self, X):
+        """Plastic part of the axial engineering strain at reference x ``X``."""
+        X = np.asarray(X, dtype=float)
+        return self.uniform_plastic * self._s(X) + self.neck_amplitude * self._g(X)
+
+    def axial_strain(self, X):
+        """Axial engineering strain du/dX at reference x ``X`` (exact)."""
+        X = np.asarray(X, dtype=float)
+        return (self.grip_elastic
+                + (self.gauge_elastic - self.grip_elastic + self.uniform_plastic) * self._s(X)
+                + self.neck_amplitude * self._g(X))
+
+    def axial_displacement(self, X):
+        """Axial displacement u at reference x ``X``, px (exact, closed form)."""
+        X = np.asarray(X, dtype=float)
+        return (self.grip_elastic * (X - self.fixed_x)
+                + (self.gauge_elastic - self.grip_elastic + self.uniform_plastic) * self._int_s(X)
+                + self.neck_amplitude * self._int_g(X))
+
+    def transverse_stretch(self, X):
+        """Transverse stretch lambda_t = 1 + dv/dY at reference x ``X``."""
+        X = np.asarray(X, dtype=float)
+        return (1.0 - self.poisson_ratio * self.elastic_strain(X)) / np.sqrt(
+            1.0 + self.plastic_strain(X))
+
+    def transverse_strain(self, X):
+        """Transverse engineering strain dv/dY at reference x ``X``."""
+        return self.transverse_stretch(X) - 1.0
+
+    # --- the dic_core.synthetic deformation interface ---
+
+    def displacement(self, X, Y):
+        """Lagrangian displacement ``(u, v)`` of the material point ``(X, Y)``, px."""
+        X, Y = np.broadcast_arrays(np.asarray(X, dtype=float), np.asarray(Y, dtype=float))
+        u = self.axial_displacement(X)
+        v = (self.transverse_stretch(X) - 1.0) * (Y - self.axis_y)
+        return u, v
+
+    def reference_x(self, x):
+        """Reference x of the material now at deformed x ``x`` (Newton on x = X + u(X))."""
+        x = np.asarray(x, dtype=float)
+        X = x - self.axial_displacement(x)
+        for _ in range(60):
+            step = (X + self.axial_displacement(X) - x) / (1.0 + self.axial_strain(X))
+            X = X - step
+            if np.all(np.abs(step) <= 1e-12 * (1.0 + np.abs(X))):
+                break
+        else:  # pragma: no cover - 1 + eps >= 1 and smooth: Newton converges in a few steps
+            raise RuntimeError("TensileDeformation.inverse did not converge; report this model")
+        return X
+
+    def inverse(self, x, y):
+        """Reference coordinates ``(X, Y)`` of the material now at ``(x, y)``, px."""
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        # Image grids repeat one row of x: solve that row once and broadcast (same numbers).
+        if x.ndim == 2 and x.shape[0] > 1 and np.array_equal(x, np.broadcast_to(x[:1], x.shape)):
+            X1 = self.reference_x(x[0])
+            X = np.broadcast_to(X1, x.shape).copy()
+            lam = np.broadcast_to(self.transverse_stretch(X1), x.shape)
+        else:
+            X = self.reference_x(x)
+            lam = self.transverse_stretch(X)
+        return X, self.axis_y + (y - self.axis_y) / lam
+
+
+@dataclass(frozen=True)
+class TensileTestModel:
+    """A seeded tensile test: dog-bone geometry, material law, strain history and speckle.
+
+    All fields are plain ``int``/``float`` so the model serialises to JSON exactly. Lengths
+    ending in ``_mm`` are on the specimen; ``_px`` in the reference image.
+
+    Parameters
+    ----------
+    seed : int
+        Seeds the speckle pattern.
+    image_width, image_height : int
+        Camera frame size, px.
+    duration_s : float
+        Test time from the start of loading to fracture, s.
+    mm_per_px : float
+        Scale of the reference image (the camera's magnification).
+    centre_offset_x_px, axis_offset_px : float
+        Position of the specimen's centre and loading axis relative to the image centre.
+    gauge_length_mm, parallel_length_mm, gauge_width_mm, thickness_mm, grip_width_mm,
+    fillet_radius_mm, jaw_gap_mm : float
+        Standard gauge length L0, length of the parallel section, its width and thickness, the
+        grip width, the fillet radius and the free length between the jaw faces.
+    transition_mm : float
+        Width (erf scale) over which the strain steps from the parallel section to the fillets.
+    youngs_modulus_mpa, poisson_ratio, yield_stress_mpa, uts_mpa, uts_strain : float
+        Elastic constants; yield and ultimate stress; total engineering strain at the peak load.
+    hardening_exponent : float
+        ``m`` of the hardening law above (larger: faster hardening just after yield).
+    fracture_strain : float
+        Nominal strain at fracture (reached at ``duration_s``).
+    fracture_load_ratio : float
+        Load at fracture over the peak load.
+    knee_strain, knee_time_fraction : float
+        The slow first ramp reaches ``knee_strain`` at ``knee_time_fraction * duration_s``.
+    neck_offset_mm, neck_width_mm : float
+        Necking band centre relative to the gauge centre, and its Gaussian width.
+    machine_stiffness_n_per_mm : float
+        Stiffness of the load frame, grips and load cell in series.
+    speckle_radius_px, speckle_coverage : float
+        Speckle spot size and density (see ``dic_core.synthetic.make_speckle``).
+    dots : int
+        Number of dark dot targets on the axis, evenly spaced over L0 (0: none).
+    dot_radius_mm, dot_level : float
+        Dot radius, and its grey level.
+    background_level : float
+        Grey level of the (dark) background around the specimen.
+    """
+
+    seed: int = 0
+    image_width: int = 1280
+    image_height: int = 800
+    duration_s: float = 300.0
+    mm_per_px: float = 0.08
+    centre_offset_x_px: float = -40.0
+    axis_offset_px: float = 0.0
+    gauge_length_mm: float = 50.0
+    parallel_length_mm: float = 57.0
+    gauge_width_mm: float = 12.5
+    thickness_mm: float = 3.0
+    grip_width_mm: float = 20.0
+    fillet_radius_mm: float = 12.5
+    jaw_gap_mm: float = 90.0
+    transition_mm: float = 0.75
+    youngs_modulus_mpa: float = 68900.0
+    poisson_ratio: float = 0.33
+    yield_stress_mpa: float = 55.0
+    uts_mpa: float = 125.0
+    uts_strain: float = 0.20
+    hardening_exponent: float = 3.0
+    fracture_strain: float = 0.35
+    fracture_load_ratio: float = 0.75
+    knee_strain: float = 0.005
+    knee_time_fraction: float = 0.1
+    neck_offset_mm: float = 3.0
+    neck_width_mm: float = 4.0
+    machine_stiffness_n_per_mm: float = 20000.0
+    speckle_radius_px: float = 2.5
+    speckle_coverage: float = 0.35
+    dots: int = 0
+    dot_radius_mm: float = 0.75
+    dot_level: float = 20.0
+    background_level: float = 12.0
+
+    def __post_init__(self) -> None:
+        def need(ok: bool, msg: str) -> None:
+            if not ok:
+                raise ValueError(f"TensileTestModel: {msg}")
+
+        need(self.image_width > 0 and self.image_height > 0, "image size must be positive")
+        need(self.duration_s > 0, f"duration_s must be > 0, got {self.duration_s}")
+        need(self.mm_per_px > 0, f"mm_per_px must be > 0, got {self.mm_per_px}")
+        need(0 < self.gauge_length_mm < self.parallel_length_mm - 4 * self.transition_mm,
+             "gauge_length_mm must be shorter than parallel_length_mm by at least "
+             "4 * transition_mm, so the extensometer sees only the parallel section")
+        need(0 < self.gauge_width_mm < self.grip_width_mm, "gauge_width_mm must be in (0, grip_width_mm)")
+        need(self.fillet_radius_mm >= (self.grip_width_mm - self.gauge_width_mm) / 2,
+             "fillet_radius_mm must be at least half the grip-gauge width difference")
+        need(self.jaw_gap_mm > self.parallel_length_mm + 2 * self._fillet_length_mm,
+             "jaw_gap_mm must exceed the parallel length plus both fillets")
+        need(self.thickness_mm > 0 and self.transition_mm > 0, "thickness_mm and transition_mm must be > 0")
+        need(0 <= self.poisson_ratio < 0.5, "poisson_ratio must be in [0, 0.5)")
+        need(0 < self.yield_stress_mpa < self.uts_mpa, "need 0 < yield_stress_mpa < uts_mpa")
+        need(self.uts_strain > self.uts_mpa / self.youngs_modulus_mpa,
+             "uts_strain must exceed the elastic strain at the UTS (uts_mpa / youngs_modulus_mpa)")
+        need(self.fracture_strain > self.uts_strain, "fracture_strain must exceed uts_strain")
+        need(0 < self.fracture_load_ratio <= 1, "fracture_load_ratio must be in (0, 1]")
+        need(self.hardening_exponent >= 1, "hardening_exponent must be >= 1")
+        need(0 < self.knee_strain < self.fracture_strain and 0 < self.knee_time_fraction < 1,
+             "need 0 < knee_strain < fracture_strain and 0 < knee_time_fraction < 1")
+        need(abs(self.neck_offset_mm) + 3 * self.neck_width_mm <= self.gauge_length_mm / 2,
+             "the necking band (neck_offset_mm +- 3 neck_width_mm) must lie inside the gauge length")
+        need(self.neck_width_mm > 0 and self.machine_stiffness_n_per_mm > 0,
+             "neck_width_mm and machine_stiffness_n_per_mm must be > 0")
+        need(self.dots >= 0, "dots must be >= 0")
+        need(int(self.seed) == self.seed and int(self.dots) == self.dots, "seed and dots are integers")
+
+    # --- serialisation ---
+
+    def to_dict(self) -> dict:
+        """Plain fields; ``TensileTestModel(**d)`` rebuilds the model."""
+        return asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict())
+
+    # --- geometry (reference image, px) ---
+
+    @property
+    def _fillet_length_mm(self) -> float:
+        r, d = self.fillet_radius_mm, (self.grip_width_mm - self.gauge_width_mm) / 2
+        return math.sqrt(r * r - (r - d) ** 2)
+
+    def _px(self, mm: float) -> float:
+        return mm / self.mm_per_px
+
+    @property
+    def centre_x(self) -> float:
+        """Reference x of the specimen's centre, px."""
+        return (self.image_width - 1) / 2 + self.centre_offset_x_px
+
+    @property
+    def axis_y(self) -> float:
+        """Reference y of the loading axis, px."""
+        return (self.image_height - 1) / 2 + self.axis_offset_px
+
+    @property
+    def gauge_section(self) -> tuple[float, float]:
+        """Reference x of the two ends of the parallel section, px."""
+        h = self._px(self.parallel_length_mm) / 2
+        return self.centre_x - h, self.centre_x + h
+
+    @property
+    def gauge_marks(self) -> tuple[float, float]:
+        """Reference x of the two ends of the standard gauge length L0, px."""
+        h = self._px(self.gauge_length_mm) / 2
+        return self.centre_x - h, self.centre_x + h
+
+    @property
+    def jaw_faces(self) -> tuple[float, float]:
+        """Reference x of the fixed (left) and moving (right) jaw faces, px."""
+        h = self._px(self.jaw_gap_mm) / 2
+        return self.centre_x - h, self.centre_x + h
+
+    @property
+    def neck_x(self) -> float:
+        return self.centre_x + self._px(self.neck_offset_mm)
+
+    @property
+    def cross_section_mm2(self) -> float:
+        """Original cross-section of the gauge section, mm^2."""
+        return self.gauge_width_mm * self.thickness_mm
+
+    def half_width_px(self, X):
+        """Half-width of the dog-bone outline at reference x ``X``, px."""
+        X = np.asarray(X, dtype=float)
+        r = self._px(self.fillet_radius_mm)
+        hg, hgrip = self._px(self.gauge_width_mm) / 2, self._px(self.grip_width_mm) / 2
+        d = np.abs(X - self.centre_x) - self._px(self.parallel_length_mm) / 2
+        d_f = self._px(self._fillet_length_mm)
+        fillet = hg + r - np.sqrt(np.maximum(r * r - np.minimum(np.maximum(d, 0), d_f) ** 2, 0))
+        return np.where(d <= 0, hg, np.where(d >= d_f, hgrip, fillet))
+
+    def specimen_mask(self, X, Y):
+        """True where reference point ``(X, Y)`` is on the specimen."""
+        X, Y = np.asarray(X, dtype=float), np.asarray(Y, dtype=float)
+        return np.abs(Y - self.axis_y) <= self.half_width_px(X)
+
+    @property
+    def dot_centres(self) -> np.ndarray:
+        """Reference ``(x, y)`` of the dot targets, shape (dots, 2)."""
+        a, b = self.gauge_marks
+        xs = np.array([self.centre_x]) if self.dots == 1 else np.linspace(a, b, self.dots)
+        return np.column_stack([xs, np.full(xs.shape, self.axis_y)])
+
+    # --- appearance ---
+
+    @cached_property
+    def speckle(self) -> SpecklePattern:
+        """The specimen's speckle pattern (seeded; evaluated only inside the outline)."""
+        return make_speckle(self.image_width, self.image_height, mean_radius=self.speckle_radius_px,
+                            coverage=self.speckle_coverage, seed=self.seed)
+
+    def reference_intensity(self, X, Y):
+        """Grey level (float, 0-255) of the undeformed specimen at reference ``(X, Y)``.
+
+        Speckle inside the outline, dark dots painted over it, dark background outside.
+        """
+        X = np.asarray(X, dtype=float)
+        Y = np.asarray(Y, dtype=float)
+        on = self.specimen_mask(X, Y)
+        out = np.full(X.shape, float(self.background_level))
+        if on.any():
+            out[on] = speckle_intensity(self.speckle, X[on], Y[on])
+        if self.dots:
+            r = self._px(self.dot_radius_mm)
+            for cx, cy in self.dot_centres:
+                # 1 px linear edge: anti-aliased, still a closed form of (X, Y).
+                cover = np.clip(r + 0.5 - np.hypot(X - cx, Y - cy), 0.0, 1.0)
+                out = out + cover * (self.dot_level - out) * on
+        return out
+
+    @cached_property
+    def _textures(self) -> dict:
+        return {}
+
+    def reference_texture(self, supersample: int = 2, *, margin_px: float = 40.0) -> np.ndarray:
+        """:meth:`reference_intensity` sampled on a grid ``supersample`` times finer than the image.
+
+        Sample ``(i, j)`` sits at reference ``(X, Y) = (-margin + j / s, -margin + i / s)``; the
+        grid spans the image plus ``margin_px`` on every side. Computed once per model and
+        ``(supersample, margin_px)``, then shared (float32; treat it as read-only).
+        """
+        key = (int(supersample), float(margin_px))
+        if key not in self._textures:
+            s, m = key
+            xs = -m + np.arange(int((self.image_width + 2 * m) * s)) / s
+            ys = -m + np.arange(int((self.image_height + 2 * m) * s)) / s
+            X, Y = np.meshgrid(xs, ys)
+            tex = self.reference_intensity(X, Y).astype(np.float32)
+            tex.flags.writeable = False
+            self._textures[key] = tex
+        return self._textures[key]
+
+    # --- strain history and load ---
+
+    def nominal_strain(self, t):
+        """Nominal (extensometer over L0) engineering strain at test time ``t`` (vectorised)."""
+        t = np.clip(np.asarray(t, dtype=float), 0.0, self.duration_s)
+        tk = self.knee_time_fraction * self.duration_s
+        slow = self.knee_strain * t / tk
+        fast = self.knee_strain + (self.fracture_strain - self.knee_strain) * (t - tk) / (
+            self.duration_s - tk)
+        e = np.where(t <= tk, slow, fast)
+        return e if e.ndim else float(e)
+
+    def time_at_strain(self, e: float) -> float:
+        """Test time at which the nominal strain reaches ``e`` (inverse of :meth:`nominal_strain`)."""
+        if not 0 <= e <= self.fracture_strain:
+            raise ValueError(f"strain {e} is outside the test's range [0, {self.fracture_strain}]")
+        tk = self.knee_time_fraction * self.duration_s
+        if e <= self.knee_strain:
+            return e / self.knee_strain * tk
+        return tk + (e - self.knee_strain) / (self.fracture_strain - self.knee_strain) * (
+            self.duration_s - tk)
+
+    @property
+    def yield_strain(self) -> float:
+        return self.yield_stress_mpa / self.youngs_modulus_mpa
+
+    @property
+    def phase_start_times(self) -> dict[TestPhase, float]:
+        """Test time at which each phase begins, s."""
+        return {TestPhase.ELASTIC: 0.0,
+                TestPhase.PLASTIC: self.time_at_strain(self.yield_strain),
+                TestPhase.NECKING: self.time_at_strain(self.uts_strain),
+                TestPhase.FRACTURED: self.duration_s}
+
+    def phase(self, t: float) -> TestPhase:
+        """The phase of the test at test time ``t``."""
+        if t < 0:
+            return TestPhase.BEFORE_TEST
+        if t > self.duration_s:
+            return TestPhase.FRACTURED
+        starts = self.phase_start_times
+        if t >= starts[TestPhase.NECKING]:
+            return TestPhase.NECKING
+        if t >= starts[TestPhase.PLASTIC]:
+            return TestPhase.PLASTIC
+        return TestPhase.ELASTIC
+
+    def _hardening(self, ep):
+        """Engineering stress on the uniform plastic branch at plastic strain ``ep``, MPa."""
+        epu = self.uts_strain - self.uts_mpa / self.youngs_modulus_mpa
+        p = np.clip(ep / epu, 0.0, 1.0)
+        return self.yield_stress_mpa + (self.uts_mpa - self.yield_stress_mpa) * (
+            1.0 - (1.0 - p) ** self.hardening_exponent)
+
+    def _uniform_branch(self, e):
+        """Plastic strain and stress on the uniform branch at total strain ``e`` (Newton)."""
+        E = self.youngs_modulus_mpa
+        epu = self.uts_strain - self.uts_mpa / E
+        m, dsig = self.hardening_exponent, self.uts_mpa - self.yield_stress_mpa
+        ep = np.clip(e - self.yield_stress_mpa / E, 0.0, epu)
+        for _ in range(50):
+            p = np.clip(ep / epu, 0.0, 1.0)
+            f = ep + self._hardening(ep) / E - e
+            df = 1.0 + dsig * m * (1.0 - p) ** (m - 1) / epu / E
+            step = f / df
+            ep = np.clip(ep - step, 0.0, epu)
+            if np.all(np.abs(step) < 1e-15):
+                break
+        return ep, self._hardening(ep)
+
+    def engineering_stress_mpa(self, t):
+        """Engineering stress F / A0 at test time ``t``, MPa (0 before the test and after fracture)."""
+        return self._state(t)[0]
+
+    def _state(self, t):
+        """Stress and the four strain-field amplitudes at test time(s) ``t``."""
+        t = np.asarray(t, dtype=float)
+        E = self.youngs_modulus_mpa
+        e = np.asarray(self.nominal_strain(t), dtype=float)
+        sigma = np.where(e < self.yield_strain, E * e, 0.0)
+        ep = np.zeros_like(e)
+        plastic = (e >= self.yield_strain) & (e < self.uts_strain)
+        if plastic.any():
+            ep[plastic], sigma[plastic] = self._uniform_branch(e[plastic])
+        necking = e >= self.uts_strain
+        q = (e - self.uts_strain) / (self.fracture_strain - self.uts_strain)
+        sigma = np.where(necking, self.uts_mpa * (1 - (1 - self.fracture_load_ratio) * q * q), sigma)
+        ep = np.where(necking, self.uts_strain - self.uts_mpa / E, ep)
+        a_e = sigma / E
+        a_g = a_e * self.gauge_width_mm / self.grip_width_mm
+        a_n = np.zeros_like(e)
+        if necking.any():
+            # Neck amplitude such that the strain over L0 equals the nominal strain, exactly.
+            d = self._unit_deformation()
+            xa, xb = self.gauge_marks
+            L0 = xb - xa
+            int_s = float(d._int_s(xb) - d._int_s(xa))
+            int_g = float(d._int_g(xb) - d._int_g(xa))
+            rest = a_g * L0 + (a_e - a_g + ep) * int_s
+            a_n = np.where(necking, np.maximum(e * L0 - rest, 0.0) / int_g, 0.0)
+        broken = (t > self.duration_s) | (t < 0)
+        sigma = np.where(broken, 0.0, sigma)
+        return sigma, a_g, a_e, ep, a_n
+
+    def _unit_deformation(self, a_g=0.0, a_e=0.0, a_p=0.0, a_n=0.0, t=0.0) -> TensileDeformation:
+        return TensileDeformation(
+            fixed_x=self.jaw_faces[0], gauge_left=self.gauge_section[0],
+            gauge_right=self.gauge_section[1], transition=self._px(self.transition_mm),
+            neck_x=self.neck_x, neck_sigma=self._px(self.neck_width_mm), axis_y=self.axis_y,
+            poisson_ratio=self.poisson_ratio, grip_elastic=float(a_g), gauge_elastic=float(a_e),
+            uniform_plastic=float(a_p), neck_amplitude=float(a_n), test_time=float(t))
+
+    def deformation(self, t: float) -> TensileDeformation:
+        """The exact deformation of the specimen at test time ``t`` (scalar).
+
+        Before the test it is the identity; after fracture it is held at its last state (the
+        camera stream ends there).
+        """
+        tc = min(max(float(t), 0.0), self.duration_s)
+        _, a_g, a_e, a_p, a_n = self._state(tc)
+        return self._unit_deformation(a_g, a_e, a_p, a_n, t)
+
+    def load_n(self, t):
+        """Load on the specimen at test time ``t``, N (vectorised; 0 after fracture)."""
+        f = self._state(t)[0] * self.cross_section_mm2
+        return f if np.ndim(f) else float(f)
+
+    def elongation_px(self, t):
+        """Elongation between the jaw faces at test time ``t``, px (vectorised)."""
+        t = np.clip(np.asarray(t, dtype=float), 0.0, self.duration_s)
+        _, a_g, a_e, a_p, a_n = self._state(t)
+        d = self._unit_deformation()
+        X = self.jaw_faces[1]
+        out = a_g * (X - d.fixed_x) + (a_e - a_g + a_p) * d._int_s(X) + a_n * d._int_g(X)
+        return out if np.ndim(out) else float(out)
+
+    def crosshead_mm(self, t):
+        """Crosshead position at test time ``t``, mm from its start (vectorised).
+
+        Specimen elongation plus the load frame's elastic deflection; held at its value at
+        fracture afterwards (the machine stops where it was).
+        """
+        tc = np.clip(np.asarray(t, dtype=float), 0.0, self.duration_s)
+        f = self._state(tc)[0] * self.cross_section_mm2
+        out = np.asarray(self.elongation_px(tc)) * self.mm_per_px + f / self.machine_stiffness_n_per_mm
+        return out if np.ndim(out) else float(out)
+
+    def extensometer_strain(self, x_a: float, x_b: float, t):
+        """True engineering strain (L - L0) / L0 between reference x ``x_a`` and ``x_b`` on the axis.
+
+        Vectorised over ``t``.
+        """
+        if x_b == x_a:
+            raise ValueError("extensometer points must differ; give two reference x positions")
+        tc = np.clip(np.asarray(t, dtype=float), 0.0, self.duration_s)
+        _, a_g, a_e, a_p, a_n = self._state(tc)
+        d = self._unit_deformation()
+        du = (a_g * (x_b - x_a) + (a_e - a_g + a_p) * (d._int_s(x_b) - d._int_s(x_a))
+              + a_n * (d._int_g(x_b) - d._int_g(x_a)))
+        out = du / (x_b - x_a)
+        return out if np.ndim(out) else float(out)
+
+    @property
+    def peak_load_n(self) -> float:
+        return self.uts_mpa * self.cross_section_mm2

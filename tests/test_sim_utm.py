@@ -1,0 +1,175 @@
+"""The simulated UTM: a separate process on a real pty, read with pyserial through SerialLoadSource."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from drivers.base import DeviceDisconnected, DeviceError, EndOfStream
+from drivers.simulated.clock import TestClock
+from drivers.simulated.tensile import TensileTestModel
+from drivers.simulated.utm import BITS_PER_BYTE, SimulatedUTM, format_line
+
+
+def _read_to_end(utm, limit_s=20.0):
+    samples, deadline = [], time.monotonic() + limit_s
+    while time.monotonic() < deadline:
+        try:
+            s = utm.read(1.0)
+        except EndOfStream:
+            return samples
+        if s is not None:
+            samples.append(s)
+    raise AssertionError("the simulated test did not end")
+
+
+def test_stream_with_faults_matches_model_exactly():
+    model = TensileTestModel(duration_s=4.0)
+    speed, rate = 4.0, 50.0
+    clock = TestClock.start_now(speed, lead_s=1.5)  # the simulator process takes ~1 s to start
+    peak = max(model.load_n(x) for x in np.linspace(0.0, model.duration_s, 401))
+    load_cell = 0.97 * peak  # the top of the test is beyond the load cell's range
+    utm = SimulatedUTM(model, clock, rate_hz=rate, garbage_rate=0.2, banner=True,
+                       partial_first_line=True, seed=7, wait_ready=True, overload_n=load_cell)
+    with utm:
+        info = utm.describe()
+        assert info["pty"].startswith("/dev/pts/") and info["pid"] > 0
+        samples = _read_to_end(utm)
+        report = utm.simulator_report()
+        c = utm.counters
+        assert len(samples) >= 20, "the simulator started too late to stream"
+        kinds = [e[1] for e in utm.events()]
+    assert kinds.count("end-of-test") == 1 and "disconnected" not in kinds
+    assert kinds.count("garbage") == report["garbage_lines"]
+    assert kinds.count("overload") == c.overload == report["overload_lines"] > 0
+    assert report["end"] == "test-finished" and report["dropped_lines"] == 0
+    assert report["garbage_lines"] > 0
+    # every good line after the partial line, the banner and the garbage arrived
+    assert len(samples) == report["lines"] == c.samples
+    assert (c.partial, c.banner, c.garbage) == (1, 2, report["garbage_lines"])
+    assert c.lines == c.samples + 1 + 2 + report["garbage_lines"] + report["overload_lines"]
+    t = np.array([s.device_time for s in samples])
+    assert t[0] == report["first_t"] and t[-1] == report["last_t"]
+    assert t[-1] <= model.duration_s < t[-1] + 2 * speed / rate
+    # one line per tick: the only gaps are the ticks that reported overload
+    ticks = np.diff(t) / (speed / rate)
+    np.testing.assert_allclose(ticks, np.round(ticks), atol=3e-3)
+    assert np.round(ticks).sum() - len(ticks) == report["overload_lines"]
+    assert max(s.load_n for s in samples) <= load_cell
+    for s in samples:  # exact to the printed precision
+        assert s.raw == format_line(model, s.device_time).decode().strip()
+        assert f"{s.load_n:.3f}" == f"{model.load_n(s.device_time):.3f}"
+        assert f"{s.position_mm:.5f}" == f"{model.crosshead_mm(s.device_time):.5f}"
+    assert max(s.load_n for s in samples) > 0.9 * peak  # the test really loaded the specimen
+    host = np.array([s.host_time for s in samples])
+    assert np.all(np.diff(host) >= 0)
+    latency = host - np.array([clock.host_time(x) for x in t])
+    wire = len(samples[0].raw.encode() + b"\r\n") * BITS_PER_BYTE / 115200
+    rounding = 0.5e-4 / speed  # device time is printed to 0.1 ms of test time
+    assert latency.min() >= wire - rounding  # a line cannot arrive before its bytes were sent
+    assert np.median(latency) < 0.5  # stamps are on the shared clock, not off by a start-up offset
+    print(f"\nsim UTM receipt latency: median {1e3 * np.median(latency):.2f} ms, "
+          f"p95 {1e3 * np.percentile(latency, 95):.2f} ms, max {1e3 * latency.max():.2f} ms "
+          f"(wire time of one line {1e3 * wire:.2f} ms)")
+    assert not utm.is_open and utm._proc.poll() is not None
+
+
+def test_slow_baud_paces_bytes_and_skips_ticks():
+    model = TensileTestModel(duration_s=2.0)
+    clock = TestClock.start_now(2.0, lead_s=1.5)
+    with SimulatedUTM(model, clock, rate_hz=50.0, baudrate=9600, partial_first_line=False,
+                      wait_ready=True) as utm:
+        samples = _read_to_end(utm)
+        report = utm.simulator_report()
+    # a 33-byte line takes 34 ms at 9600 baud: 50 lines/s do not fit, ticks are skipped
+    assert len(samples) >= 3, "the simulator started too late to stream"
+    wire = min(len(s.raw) + 2 for s in samples) * BITS_PER_BYTE / 9600
+    assert report["skipped_ticks"] > 0 and len(samples) == report["lines"]
+    # device time runs at speed 2: consecutive samples are at least two wire times of test apart
+    assert np.diff([s.device_time for s in samples]).min() >= 2.0 * wire - 1e-4
+    print(f"\n9600 baud: {len(samples)} lines in 1 s of wall time, "
+          f"{report['skipped_ticks']} ticks skipped")
+
+
+def test_killed_simulator_is_a_disconnect_not_a_hang():
+    model = TensileTestModel(duration_s=60.0)
+    clock = TestClock.start_now(1.0, lead_s=0.3)
+    with SimulatedUTM(model, clock, partial_first_line=False, wait_ready=True) as utm:
+        got = []
+        while len(got) < 5:
+            s = utm.read(5.0)
+            assert s is not None, "no line from the simulator"
+            got.append(s)
+        os.kill(utm.pid, signal.SIGKILL)
+        with pytest.raises(DeviceDisconnected, match="exited with code -9"):
+            for _ in range(40):
+                utm.read(0.5)
+        assert "disconnected" in [e[1] for e in utm.events()]
+    assert utm.describe()["pid"] is not None
+
+
+def test_close_stops_the_process_and_is_idempotent():
+    model = TensileTestModel(duration_s=60.0)
+    utm = SimulatedUTM(model, TestClock.start_now(1.0))
+    utm.open()
+    utm.open()
+    proc = utm._proc
+    assert proc.poll() is None
+    utm.close()
+    utm.close()
+    assert proc.poll() is not None
+
+
+_ORPHAN_SCRIPT = r"""
+import os, subprocess, sys, time
+master, slave = os.openpty()
+proc = subprocess.Popen([sys.executable, "-m", "drivers.simulated.utm", "--fd", str(master),
+    "--model-json", '{"duration_s": 600.0}', "--t0", repr(time.monotonic()), "--speed", "1",
+    "--parent-pid", str(os.getpid())],
+    pass_fds=(master,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+print(proc.pid, flush=True)
+time.sleep(0.2)
+os._exit(0)  # the parent dies without stopping its simulator
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_simulator_exits_when_its_parent_dies():
+    out = subprocess.run([sys.executable, "-c", _ORPHAN_SCRIPT], capture_output=True, text=True,
+                         timeout=30, check=True)
+    pid = int(out.stdout.split()[0])
+    deadline = time.monotonic() + 10
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    still_running = _alive(pid)
+    if still_running:
+        os.kill(pid, signal.SIGKILL)  # do not leave it behind when the test fails
+    assert not still_running, f"orphaned simulator {pid} still running"
+
+
+def test_simulator_that_cannot_start_is_reported_at_open():
+    class NotAModel:
+        def to_dict(self):
+            return {"duration_s": -1.0}  # the model refuses it in the simulator process
+
+    utm = SimulatedUTM(NotAModel(), TestClock.start_now(1.0), wait_ready=True)
+    with pytest.raises(DeviceError, match="did not start.*duration_s"):
+        utm.open()
+    assert not utm.is_open
+    # without waiting, the same failure reaches read() as a disconnect naming the cause
+    with SimulatedUTM(NotAModel(), TestClock.start_now(1.0)) as utm:
+        with pytest.raises(DeviceDisconnected, match="exited with code 1.*duration_s"):
+            for _ in range(40):
+                utm.read(0.5)
