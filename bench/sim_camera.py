@@ -132,7 +132,7 @@ def main() -> int:
     fast = SimulatedCamera(model, TestClock(0.0), mode="fast")
     t = time.perf_counter()
     fast.prepare()
-    print(f"  texture + spline coefficients (2x supersampled, once per camera): "
+    print(f"  texture + spline coefficients (2x supersampled, once per model) + kernel load: "
           f"{time.perf_counter() - t:.2f} s")
     fast.render(0.0, noise_sigma=-1)  # numba kernels: load from the cache (or compile) once
 

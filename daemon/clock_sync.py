@@ -65,8 +65,8 @@ class DeviceClock:
     refreshed every ``refit_every`` samples.
     """
 
-    def __init__(self, *, window: int = 1500, refit_every: int = 10, min_samples: int = 20,
-                 min_span_s: float = 1.0) -> None:
+    def __init__(self, *, window: int = 1500, refit_every: int = 10, min_samples: int = 10,
+                 min_span_s: float = 0.3) -> None:
         self.min_samples = min_samples
         self.min_span_s = min_span_s
         self._d: deque[float] = deque(maxlen=window)

@@ -27,13 +27,27 @@ class CameraConfig(_Strict):
 
 
 class LoadConfig(_Strict):
-    #: sim://utm for the simulated machine, or a serial port / pyserial URL (/dev/ttyUSB0, socket://...).
+    #: sim://utm for the simulated machine, sim://mark10 (etc.) for a simulated device, or a serial
+    #: port / pyserial URL (/dev/ttyUSB0, /dev/serial/by-id/..., socket://host:port).
     url: str | None = Field(default=None, description="load source URL; omit to run without load")
-    baudrate: int = Field(default=115200, gt=0)
-    profile: str = Field(default="strainwatch-sim", description="line profile of the device")
-    rate_hz: float = Field(default=50.0, gt=0, le=2000, description="simulated UTM only")
-    garbage_rate: float = Field(default=0.0, ge=0, le=1, description="simulated UTM only")
-    unplug_after_s: float | None = Field(default=None, gt=0, description="simulated UTM fault knob")
+    baudrate: int | None = Field(default=None, gt=0,
+                                 description="line speed; omit for the profile's (else 115200)")
+    profile: str = Field(default="strainwatch-sim",
+                         description="line profile: a shipped name (mark10, imada, omega-dp41, "
+                                     "weighing-indicator, hx711-csv, generic-csv) or a YAML file")
+    rate_hz: float = Field(default=50.0, gt=0, le=2000,
+                           description="polls per second for a polled device (mark10, imada, "
+                                       "omega-dp41); lines per second of a simulated source")
+    garbage_rate: float = Field(default=0.0, ge=0, le=1, description="simulated sources only")
+    unplug_after_s: float | None = Field(default=None, gt=0, description="simulated fault knob")
+
+    @field_validator("profile")
+    @classmethod
+    def _known_profile(cls, profile: str) -> str:
+        from drivers.line_profiles import get_profile
+
+        get_profile(profile)  # a ValueError names the bad key of a YAML profile
+        return profile
 
 
 class SimulationConfig(_Strict):

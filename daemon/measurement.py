@@ -40,7 +40,7 @@ class FrameMeasurement:
         def clean(a):
             return [None if not np.isfinite(x) else round(float(x), 6) for x in a]
 
-        return {
+        return json_safe({
             "frame": self.frame, "host_time": self.host_time, "test_time": self.test_time,
             "device_time": self.device_time, "load_n": self.load_n,
             "position_mm": self.position_mm, "load_method": self.load_method,
@@ -49,7 +49,21 @@ class FrameMeasurement:
             "points": {"x": clean(self.points[:, 0]), "y": clean(self.points[:, 1]),
                        "u": clean(self.u), "v": clean(self.v), "zncc": clean(self.zncc),
                        "status": [PointStatus(int(s)).name.lower() for s in self.status]},
-        }
+        })
+
+
+def json_safe(obj):
+    """``obj`` with every non-finite float (a lost point's NaN) replaced by None, numpy scalars
+    made Python numbers: JSON has no NaN, and the log must never refuse a result."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
 
 
 def grid_points(reference: np.ndarray, roi, step: int, subset_size: int) -> np.ndarray:

@@ -191,7 +191,7 @@ class Run:
                 if mapped is not None:
                     sync_time = min(mapped, sample.host_time)
             synced = dataclasses.replace(sample, host_time=sync_time)
-            self.history.append(synced)
+            self.history.append(synced, receipt_time=sample.host_time, epoch=self.device_clock.resets)
             self.summary.load_samples += 1
             self._last["load"] = sample.load_n
             put_or_count(self._record_q, ("load", (sample, sync_time)), self.summary.dropped,
@@ -213,8 +213,10 @@ class Run:
                 self._reference_requested.clear()
                 self.measurement.reset()
                 self.event("reference", "daemon", f"frame {frame.index} is the new reference")
+            load = self.history.at(frame.host_time, clock_fit=self.device_clock.fit,
+                                   epoch=self.device_clock.resets)
             try:
-                result = self.measurement.measure(frame, self.history.at(frame.host_time),
+                result = self.measurement.measure(frame, load,
                                                   test_time=self.test_time(frame.host_time),
                                                   tare_n=self.tare_n)
             except Exception as err:  # one bad frame must not end a test; many in a row do
@@ -249,6 +251,10 @@ class Run:
                         self._write(item)
                     except OSError as err:
                         self._recording_failed(err)
+                    except (ValueError, TypeError) as err:  # a message that cannot be encoded
+                        self.summary.dropped["unencodable"] = self.summary.dropped.get("unencodable", 0) + 1
+                        print(f"strainwatch: a {item[0]} could not be recorded: {err}",
+                              file=sys.stderr, flush=True)
                 elif item[0] == "frame":
                     self.summary.dropped["frames_not_recorded"] = \
                         self.summary.dropped.get("frames_not_recorded", 0) + 1
@@ -337,7 +343,8 @@ class Run:
 
     # --- supervisor -----------------------------------------------------------------------
     def run(self) -> RunSummary:
-        self.event("start", "daemon", "run started")
+        # stamped at the run's start, before the devices opened: it comes first in the log
+        self.event("start", "daemon", "run started", host_time=self.t_start)
         workers = {"recorder": Worker("recorder", self._record, self._fail)}
         if self.view is not None:
             workers["view"] = Worker("view", self._show, self._fail)

@@ -42,7 +42,7 @@ def test_online_clock_follows_a_window_and_restarts_when_the_device_resets():
     assert np.abs(errors - 0.003).max() < 2e-3
     clock.add(0.0, received[-1] + 1.0)  # device clock jumped back: a reset
     assert clock.resets == 1 and clock.host_time(0.0) is None
-    for k in range(1, 30):  # no fit until enough samples span enough time
+    for k in range(1, 30):  # no fit until enough samples span enough time (0.29 s < 0.3 s)
         clock.add(k * 0.01, received[-1] + 1.0 + k * 0.01)
     assert clock.host_time(0.1) is None
     clock.add(2.0, received[-1] + 3.0)

@@ -49,3 +49,22 @@ def test_wait_beyond_wakes_when_a_later_sample_arrives():
     t0 = time.monotonic()
     assert h.wait_beyond(2.0, timeout=5.0)
     assert time.monotonic() - t0 < 4.0
+
+
+def test_queries_map_device_times_through_the_current_clock_fit():
+    # device time d (test time at 5x), true host time 100 + d / 5, received 3..40 ms late
+    h = LoadHistory()
+    rng = np.random.default_rng(1)
+    d = np.arange(200) * 0.1
+    true_host = 100.0 + d / 5.0
+    recv = true_host + 0.003 + rng.exponential(0.01, d.size)
+    for di, ri in zip(d, recv):
+        h.append(LoadSample(host_time=ri, load_n=1000.0 * di, device_time=di), receipt_time=ri)
+    t = 100.0 + 10.05 / 5.0  # a frame at device time 10.05
+    raw = h.at(t)  # receipt stamps: biased by the latency
+    fit = h.at(t, clock_fit=(0.2, 100.0))
+    assert abs(fit.load_n - 10050.0) < 1e-6
+    assert abs(raw.load_n - 10050.0) > 10.0
+    # samples of an older device-clock epoch keep their arrival stamps
+    old_epoch = h.at(t, clock_fit=(0.2, 100.0), epoch=1)
+    assert old_epoch.load_n == raw.load_n

@@ -57,7 +57,7 @@ the rest of the frame is the background level (plus noise).
 
 Sensor noise is Gaussian with ``noise_sigma`` grey levels, seeded per frame from ``(seed, index)``
 so a frame's noise does not depend on which frames were dropped before it. (Fast mode draws
-float32 normals, a third of its frame time, exact mode float64 ones: the same generator gives the
+float32 normals (about 10 of its 25 ms), exact mode float64 ones: the same generator gives the
 two modes different realisations.)
 
 References
@@ -251,6 +251,7 @@ class SimulatedCamera(Camera):
         self.supersample, self.texture_supersample = int(supersample), int(texture_supersample)
         self.shape = (model.image_height, model.image_width)
         self._coefficients: np.ndarray | None = None
+        self._prepared = False
         self._texture_margin = _texture_margin(self.supersample, self.texture_supersample)
         self._reset_counters()
 
@@ -265,8 +266,7 @@ class SimulatedCamera(Camera):
     # --- Device ---
 
     def _do_open(self) -> None:
-        if self.mode is RenderMode.FAST:
-            self._build_texture()
+        self.prepare()
         self._reset_counters()
         self._anchor = time.monotonic()
 
@@ -294,10 +294,13 @@ class SimulatedCamera(Camera):
                                                        self._texture_margin)
 
     def prepare(self) -> None:
-        """Do the fast mode's once-per-model work now instead of on open (about 2 s at 1280x800:
-        the texture and its spline; shared with every camera of an equal model)."""
-        if self.mode is RenderMode.FAST:
+        """Do the fast mode's set-up now instead of on open: the texture and its spline (about
+        2 s at 1280x800, once per model, shared with every camera of an equal model), and one
+        throw-away frame so that the compiled kernels are loaded before frame 0 is due."""
+        if self.mode is RenderMode.FAST and not self._prepared:
             self._build_texture()
+            self.render(0.0, rng=np.random.default_rng(0), noise_sigma=1.0)
+            self._prepared = True
 
     def _sample_positions(self) -> tuple[np.ndarray, np.ndarray]:
         """The 1-D sample positions along x and y (those of ``dic_core.synthetic.pixel_grid``)."""
@@ -324,7 +327,7 @@ class SimulatedCamera(Camera):
             return img
         if sigma > 0 and rng is None:
             raise ValueError("noise needs an explicit rng (np.random.default_rng(seed))")
-        # float32 normals: half the cost of float64, and the frame is 8-bit anyway.
+        # float32 normals: a little cheaper than float64, and the frame is 8-bit anyway.
         noise = (rng.standard_normal(img.shape, dtype=np.float32) if sigma > 0
                  else np.zeros(img.shape, dtype=np.float32))
         out = np.empty(img.shape, dtype=np.uint8)
