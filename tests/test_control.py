@@ -87,7 +87,8 @@ def test_status_reports_rates_queues_and_disk(controlled_run):
     assert st["recording"] and st["frames_captured"] >= st["frames_analysed"] >= 3
     assert 25 < st["load_rate_hz"] < 75  # the simulated UTM streams at 50 Hz
     assert st["disk_free_mb"] > 0 and st["queue_record"] >= 0
-    assert st["clock_fit"]["a"] == pytest.approx(1 / 5.0, rel=1e-3)  # device time is test time, 5x
+    # device time is test time at 5x; a second of samples pins the slope to a few 0.1 %
+    assert st["clock_fit"]["a"] == pytest.approx(1 / 5.0, rel=3e-3)
 
 
 def test_stop_and_start_make_a_new_segment_and_replay_takes_the_folder(controlled_run, tmp_path):
