@@ -14,7 +14,9 @@ load:
 simulation:
   seed: 1
   speed: 5.0        # test seconds per wall second: the 300 s test takes about a minute
-  model: {}         # override TensileTestModel fields here, e.g. {uts_mpa: 130.0}
+  # TensileTestModel fields (drivers/simulated/tensile.py): four dot targets on white paper
+  # discs at the gauge marks and between them, besides the speckle
+  model: {dots: 4}
 
 tracking:
   # Reference-image pixels; 0.08 mm/px, so this is the standard 50 mm gauge length (625 px).
@@ -27,6 +29,15 @@ tracking:
     step: 60
     subset_size: 31
   search_radius: 40
+  # Dot targets, tracked by identity (ids in reading order on the reference frame, from 0);
+  # the pair 0-3 is a dot extensometer over the same 50 mm gauge length.
+  dots:
+    roi: [200, 320, 1240, 480]
+    min_area_px: 200
+    max_area_px: 3000
+    min_circularity: 0.8
+    min_contrast: 190
+    pairs: [[0, 3]]
 
 recording:
   image_format: png   # lossless, so the log can be re-analysed exactly

@@ -87,9 +87,38 @@ class GridConfig(_Strict):
         return roi
 
 
+class DotsConfig(_Strict):
+    """Dot targets (stuck-on dots, paper circles), found by threshold and tracked by identity.
+
+    ``pairs`` lists target ids (numbered in reading order on the reference frame, from 0) whose
+    distance makes a dot extensometer.
+    """
+
+    roi: tuple[float, float, float, float] | None = None
+    polarity: Literal["dark", "bright"] = "dark"
+    threshold: Literal["otsu", "adaptive", "manual"] = "otsu"
+    manual_threshold: float | None = None
+    min_area_px: float = Field(default=30.0, gt=0)
+    max_area_px: float = Field(default=20_000.0, gt=0)
+    min_circularity: float = Field(default=0.7, gt=0, le=1)
+    min_contrast: float = Field(default=20.0, ge=0)
+    centre: Literal["ellipse-fit", "grey-centroid", "binary-centroid"] = "ellipse-fit"
+    max_jump_px: float = Field(default=30.0, gt=0)
+    pairs: list[tuple[int, int]] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.threshold == "manual" and self.manual_threshold is None:
+            raise ValueError("threshold: manual needs manual_threshold (a grey level)")
+        if self.max_area_px <= self.min_area_px:
+            raise ValueError("max_area_px must be larger than min_area_px")
+        return self
+
+
 class TrackingConfig(_Strict):
     extensometer: ExtensometerConfig | None = None
     grid: GridConfig | None = None
+    dots: DotsConfig | None = None
     search_radius: int = Field(default=40, ge=2, le=400)
     shape_function: Literal["affine", "quadratic"] = "affine"
 

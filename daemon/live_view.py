@@ -4,7 +4,8 @@ Entities
 --------
 ``camera/image``          the frame (JPEG for the view; the MCAP keeps the lossless frame)
 ``camera/points``         tracked points, coloured by status; ``camera/displacement`` arrows
-``camera/extensometer``   the extensometer line with its current strain
+``camera/extensometer``   the extensometer line with its current strain; ``camera/dots`` targets
+                          with their ids
 ``plots/load``, ``plots/strain``, ``plots/crosshead``   time series
 ``load_strain``           the load-strain curve (x: strain %, y: load kN; drawn upward)
 ``events``                start, stop, faults
@@ -81,7 +82,8 @@ class LiveView:
 
     def frame(self, *, frame: int, test_time: float, jpeg: bytes | None, points: np.ndarray,
               u: np.ndarray, v: np.ndarray, status: np.ndarray, extensometer: dict | None,
-              load_n: float | None) -> None:
+              load_n: float | None, dots: list[dict] | None = None,
+              dot_pairs: list[dict] | None = None) -> None:
         """Log one analysed frame: image, points, arrows, extensometer, strain and load-strain."""
         self._at(test_time=test_time, frame=frame)
         if jpeg is not None:
@@ -95,6 +97,14 @@ class LiveView:
             disp = np.column_stack([u, v])[ok] * self.arrow_scale
             self.rec.log("camera/displacement", rr.Arrows2D(origins=points[ok], vectors=disp,
                                                             colors=[[255, 220, 0]]))
+        if dots is not None:
+            ok = [d for d in dots if d["status"] != "lost"]
+            self.rec.log("camera/dots", rr.Points2D(
+                [[d["x"], d["y"]] for d in ok], labels=[str(d["id"]) for d in ok],
+                colors=[[255, 60, 200]] * len(ok), radii=6.0))
+            for p in dot_pairs or []:
+                if p["strain"] is not None and np.isfinite(p["strain"]):
+                    self.rec.log(f"plots/strain/dots_{p['a']}_{p['b']}", rr.Scalars(100.0 * p["strain"]))
         if extensometer is not None:
             a, b = np.asarray(extensometer["current_a"]), np.asarray(extensometer["current_b"])
             strain = extensometer["strain"]

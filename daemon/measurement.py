@@ -5,12 +5,16 @@ each point starting from its previous solution, by ``dic_core.tracking.SubsetTra
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.config import TrackingConfig
+from daemon.config import DotsConfig, TrackingConfig
 from daemon.load_history import LoadAtFrame
+from dic_core.dot_targets import (CentreMethod, Polarity, SegmentationOptions, TargetStatus,
+                                  ThresholdMethod, pair_distances, segment_dots, start_tracks,
+                                  track_dots)
 from dic_core.extensometer import extensometer_strain
 from dic_core.tracking import PointStatus, SubsetTracker
 from drivers.base import Frame
@@ -35,6 +39,9 @@ class FrameMeasurement:
     zncc: np.ndarray
     status: np.ndarray
     extensometer: dict | None
+    #: dot targets: [{"id", "x", "y", "area_px", "status"}], and their pair distances
+    dots: list[dict] | None = None
+    dot_pairs: list[dict] | None = None
 
     def to_json(self) -> dict:
         def clean(a):
@@ -45,7 +52,7 @@ class FrameMeasurement:
             "device_time": self.device_time, "load_n": self.load_n,
             "position_mm": self.position_mm, "load_method": self.load_method,
             "tare_n": self.tare_n,
-            "extensometer": self.extensometer,
+            "extensometer": self.extensometer, "dots": self.dots, "dot_pairs": self.dot_pairs,
             "points": {"x": clean(self.points[:, 0]), "y": clean(self.points[:, 1]),
                        "u": clean(self.u), "v": clean(self.v), "zncc": clean(self.zncc),
                        "status": [PointStatus(int(s)).name.lower() for s in self.status]},
@@ -83,6 +90,42 @@ def grid_points(reference: np.ndarray, roi, step: int, subset_size: int) -> np.n
     return np.array(pts, dtype=np.float64).reshape(-1, 2)
 
 
+class DotTracker:
+    """Dot targets of one run: found by threshold in ``roi``, identities kept across frames."""
+
+    def __init__(self, config: DotsConfig) -> None:
+        self.config = config
+        self.options = SegmentationOptions(
+            polarity=Polarity(config.polarity), threshold=ThresholdMethod(config.threshold),
+            manual_threshold=config.manual_threshold, min_area_px=config.min_area_px,
+            max_area_px=config.max_area_px, min_circularity=config.min_circularity,
+            min_contrast=config.min_contrast, centre=CentreMethod(config.centre))
+        self._state = None
+        self._reference: dict[int, np.ndarray] = {}
+
+    def _find(self, image: np.ndarray):
+        x0 = y0 = 0
+        if self.config.roi is not None:
+            x0, y0 = int(max(0, self.config.roi[0])), int(max(0, self.config.roi[1]))
+            image = image[y0:int(self.config.roi[3]), x0:int(self.config.roi[2])]
+        dots = segment_dots(image, options=self.options)
+        return [dataclasses.replace(d, x_px=d.x_px + x0, y_px=d.y_px + y0) for d in dots]
+
+    def measure(self, image: np.ndarray) -> tuple[list[dict], list[dict]]:
+        found = self._find(image)
+        if self._state is None:
+            self._state, tracked = start_tracks(found)
+            self._reference = {t.id: np.array([t.x_px, t.y_px]) for t in tracked}
+        else:
+            self._state, tracked = track_dots(self._state, found, max_jump_px=self.config.max_jump_px)
+        now = {t.id: np.array([t.x_px, t.y_px]) for t in tracked if t.status != TargetStatus.LOST}
+        pairs = pair_distances(now, self._reference, self.config.pairs)
+        return ([{"id": t.id, "x": t.x_px, "y": t.y_px, "area_px": t.area_px,
+                  "status": t.status.value} for t in tracked],
+                [{"a": p.a, "b": p.b, "distance_px": p.distance_mm, "reference_px": p.reference_mm,
+                  "strain": p.strain} for p in pairs])
+
+
 class Measurement:
     """Holds the reference and trackers of one run; ``measure`` is called once per analysed frame."""
 
@@ -91,6 +134,7 @@ class Measurement:
         self._ext: SubsetTracker | None = None
         self._grid: SubsetTracker | None = None
         self._grid_points = np.empty((0, 2))
+        self._dots: DotTracker | None = None
         self._started = False
 
     def _start(self, reference: np.ndarray) -> None:
@@ -108,11 +152,12 @@ class Measurement:
                                            subset_size=cfg.grid.subset_size,
                                            shape_function=cfg.shape_function,
                                            search_radius=cfg.search_radius)
+        self._dots = DotTracker(cfg.dots) if cfg.dots is not None else None
         self._started = True
 
     def reset(self) -> None:
         """Make the next measured frame the new reference (``strainwatch ctl reference``)."""
-        self._ext = self._grid = None
+        self._ext = self._grid = self._dots = None
         self._started = False
 
     def measure(self, frame: Frame, load: LoadAtFrame, *, test_time: float,
@@ -140,8 +185,12 @@ class Measurement:
             pts = self._grid_points
             u = v = zncc = np.empty(0)
             status = np.empty(0, dtype=np.int8)
+        dots = dot_pairs = None
+        if self._dots is not None:
+            dots, dot_pairs = self._dots.measure(frame.image)
         return FrameMeasurement(frame=frame.index, host_time=frame.host_time, test_time=test_time,
                                 device_time=frame.device_time,
                                 load_n=None if load.load_n is None else load.load_n - tare_n,
                                 position_mm=load.position_mm, load_method=load.method, tare_n=tare_n,
-                                points=pts, u=u, v=v, zncc=zncc, status=status, extensometer=ext)
+                                points=pts, u=u, v=v, zncc=zncc, status=status, extensometer=ext,
+                                dots=dots, dot_pairs=dot_pairs)

@@ -339,7 +339,8 @@ class Run:
                 view.frame(frame=r.frame, test_time=r.test_time,
                            jpeg=None if late else encode_image(frame.image, "jpeg", jpeg_quality=jq),
                            points=r.points, u=r.u, v=r.v, status=r.status,
-                           extensometer=r.extensometer, load_n=r.load_n)
+                           extensometer=r.extensometer, load_n=r.load_n, dots=r.dots,
+                           dot_pairs=r.dot_pairs)
 
     # --- supervisor -----------------------------------------------------------------------
     def run(self) -> RunSummary:

@@ -59,7 +59,8 @@ def replay(path: Path, rec, *, jpeg_quality: int = 75, progress=None) -> dict[st
         pts, u, v, status = _points(result)
         view.frame(frame=result["frame"], test_time=result["test_time"], jpeg=jpeg, points=pts,
                    u=u, v=v, status=status, extensometer=result.get("extensometer"),
-                   load_n=result.get("load_n"))
+                   load_n=result.get("load_n"), dots=result.get("dots"),
+                   dot_pairs=result.get("dot_pairs"))
 
     try:
         for topic, log_ns, msg in read_messages(path):

@@ -180,3 +180,25 @@ def test_a_bad_config_is_one_clear_error(tmp_path):
     assert "tracking.grid.roi: Field required" in r.stderr
     assert "tracking.grid.step: Input should be greater than or equal to 5" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_dot_targets_keep_their_ids_and_measure_the_true_strain(demo_run):
+    out, _ = demo_run
+    log = RunLog(out / "run.mcap")
+    model = log.model
+    results = log.messages[RESULTS_TOPIC]
+    ref = results[0]
+    xs = sorted(model.dot_centres[:, 0])
+    u, v = model.deformation(ref["device_time"]).displacement(np.array(xs), np.full(4, model.axis_y))
+    found = np.array([[d["x"], d["y"]] for d in ref["dots"]])  # in reading order
+    np.testing.assert_allclose(found, np.column_stack([np.array(xs) + u, model.axis_y + v]), atol=0.05)
+    ref_strain = model.extensometer_strain(xs[0], xs[3], ref["device_time"])
+    for r in results:
+        assert [d["id"] for d in r["dots"]] == [0, 1, 2, 3]
+        assert all(d["status"] in ("reference", "tracked") for d in r["dots"])
+        pair = r["dot_pairs"][0]
+        true = (1 + model.extensometer_strain(xs[0], xs[3], r["device_time"])) / (1 + ref_strain) - 1
+        # ISO 9513 class 0.5 on the 50 mm pair: 0.5 % of reading or 1.5 um (30 microstrain)
+        assert abs(pair["strain"] - true) <= max(0.005 * abs(true), 30e-6), (r["frame"], pair, true)
+    labels = rrd_columns(out / "run.rrd")["/camera/dots"]["Points2D:labels"]
+    assert labels[0] == ["0", "1", "2", "3"]

@@ -247,6 +247,8 @@ class TensileTestModel:
         Number of dark dot targets on the axis, evenly spaced over L0 (0: none).
     dot_radius_mm, dot_level : float
         Dot radius, and its grey level.
+    dot_ring_mm, dot_ring_level : float
+        Radius and grey level of the white paper disc each dot sits on (0: dots on the speckle).
     background_level : float
         Grey level of the (dark) background around the specimen.
     """
@@ -284,6 +286,8 @@ class TensileTestModel:
     dots: int = 0
     dot_radius_mm: float = 0.75
     dot_level: float = 20.0
+    dot_ring_mm: float = 1.6
+    dot_ring_level: float = 235.0
     background_level: float = 12.0
 
     def __post_init__(self) -> None:
@@ -317,6 +321,8 @@ class TensileTestModel:
         need(self.neck_width_mm > 0 and self.machine_stiffness_n_per_mm > 0,
              "neck_width_mm and machine_stiffness_n_per_mm must be > 0")
         need(self.dots >= 0, "dots must be >= 0")
+        need(self.dot_ring_mm == 0 or self.dot_ring_mm > self.dot_radius_mm,
+             "dot_ring_mm (the white paper disc under a dot) must be 0 or larger than dot_radius_mm")
         need(int(self.seed) == self.seed and int(self.dots) == self.dots, "seed and dots are integers")
 
     # --- serialisation ---
@@ -418,9 +424,15 @@ class TensileTestModel:
             out[on] = speckle_intensity(self.speckle, X[on], Y[on])
         if self.dots:
             r = self._px(self.dot_radius_mm)
+            ring = self._px(self.dot_ring_mm)
             for cx, cy in self.dot_centres:
-                # 1 px linear edge: anti-aliased, still a closed form of (X, Y).
-                cover = np.clip(r + 0.5 - np.hypot(X - cx, Y - cy), 0.0, 1.0)
+                dist = np.hypot(X - cx, Y - cy)
+                # a white paper disc under the dot (as labs stick them), then the dot itself;
+                # 1 px linear edges: anti-aliased, still closed forms of (X, Y).
+                if ring > 0:
+                    cover = np.clip(ring + 0.5 - dist, 0.0, 1.0)
+                    out = out + cover * (self.dot_ring_level - out) * on
+                cover = np.clip(r + 0.5 - dist, 0.0, 1.0)
                 out = out + cover * (self.dot_level - out) * on
         return out
 
