@@ -174,15 +174,25 @@ def run_files(path: str | Path) -> list[Path]:
     return [path]
 
 
+#: No record of ours comes near this (chunks are 4 MiB, a frame tens of MiB); a damaged or hostile
+#: file claiming more is refused instead of being allocated.
+RECORD_SIZE_LIMIT = 256 * 1024 * 1024
+
+
+def open_reader(f):
+    """An MCAP reader for an open file, with a bound on the size of any one record."""
+    from mcap.reader import SeekingReader
+
+    return SeekingReader(f, record_size_limit=RECORD_SIZE_LIMIT)
+
+
 def read_messages(path: str | Path, topics: list[str] | None = None) -> Iterator[tuple[str, int, Any]]:
     """Yield ``(topic, log_time_ns, decoded)`` from a run (a file, or a folder of segments), in
     log-time order. JSON channels decode to dicts; ``/camera/image`` to a foxglove CompressedImage.
     """
-    from mcap.reader import make_reader
-
     for file in run_files(path):
         with open(file, "rb") as f:
-            reader = make_reader(f)
+            reader = open_reader(f)
             for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
                 if channel.message_encoding == "json":
                     yield channel.topic, message.log_time, json.loads(message.data)
@@ -199,12 +209,10 @@ def message_counts(path: str | Path) -> dict[str, int]:
 
     Raises ValueError for a file without summary (cut off mid-write: recover it first).
     """
-    from mcap.reader import make_reader
-
     counts: dict[str, int] = {}
     for file in run_files(path):
         with open(file, "rb") as f:
-            summary = make_reader(f).get_summary()
+            summary = open_reader(f).get_summary()
         if summary is None or summary.statistics is None:
             raise ValueError(f"{file} has no summary (was it cut off mid-write?)")
         for c, n in summary.statistics.channel_message_counts.items():

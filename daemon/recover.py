@@ -15,6 +15,8 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from daemon.mcap_log import RECORD_SIZE_LIMIT
+
 
 class RecoverError(ValueError):
     """The file cannot be recovered at all (not an MCAP, empty); the message says why."""
@@ -73,7 +75,8 @@ def recover(source: str | Path, output: str | Path | None = None) -> RecoveryRep
             channel_ids: dict[int, int] = {}
             topics: dict[int, str] = {}
             try:
-                for record in StreamReader(f, emit_chunks=False).records:
+                for record in StreamReader(f, emit_chunks=False,
+                                           record_size_limit=RECORD_SIZE_LIMIT).records:
                     if isinstance(record, Schema):
                         if record.id not in schema_ids:
                             schema_ids[record.id] = writer.register_schema(

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 
 from daemon.live_view import LiveView
-from daemon.mcap_log import EVENTS_TOPIC, IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, read_messages, run_files
+from daemon.mcap_log import EVENTS_TOPIC, IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, open_reader, read_messages, run_files
 from daemon.pipeline import encode_image
 from dic_core.tracking import PointStatus
 
@@ -17,10 +17,8 @@ class ReplayError(ValueError):
 
 
 def _run_start(path: Path) -> float | None:
-    from mcap.reader import make_reader
-
     with open(run_files(path)[0], "rb") as f:
-        for md in make_reader(f).iter_metadata():
+        for md in open_reader(f).iter_metadata():
             if md.name == "strainwatch.timeline":
                 return float(md.metadata["run_start_host_time"])
     return None

@@ -202,3 +202,27 @@ def test_dot_targets_keep_their_ids_and_measure_the_true_strain(demo_run):
         assert abs(pair["strain"] - true) <= max(0.005 * abs(true), 30e-6), (r["frame"], pair, true)
     labels = rrd_columns(out / "run.rrd")["/camera/dots"]["Points2D:labels"]
     assert labels[0] == ["0", "1", "2", "3"]
+
+
+def test_replay_of_a_hostile_mcap_is_a_clear_error_with_bounded_memory(demo_run, tmp_path):
+    """A chunk that claims to be 3 GiB long: refused, not allocated."""
+    import resource
+    import struct
+
+    data = bytearray((demo_run[0] / "run.mcap").read_bytes())
+    chunk = 8  # walk the records (opcode, u64 length, body) to the first chunk (opcode 0x06)
+    while data[chunk] != 0x06:
+        chunk += 9 + struct.unpack_from("<Q", data, chunk + 1)[0]
+    struct.pack_into("<Q", data, chunk + 1, 3 * 1024 ** 3)
+    bad = tmp_path / "hostile.mcap"
+    bad.write_bytes(bytes(data[: chunk + 64]))  # and cut: no summary to lean on
+
+    def three_gib():
+        resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))
+
+    r = subprocess.run([sys.executable, "-m", "daemon.cli", "replay", str(bad), "--save",
+                        str(tmp_path / "x.rrd")], capture_output=True, text=True, timeout=120,
+                       preexec_fn=three_gib)
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr and "MemoryError" not in r.stderr
+    assert "strainwatch:" in r.stderr
