@@ -114,5 +114,7 @@ class LiveView:
             if strain is not None:
                 self.rec.log("plots/strain", rr.Scalars(100.0 * strain))
                 if load_n is not None:
+                    # radius in screen points: the plot's units (%, kN) differ by orders of magnitude
                     self.rec.log("load_strain", rr.Points2D([[100.0 * strain, -load_n / 1000.0]],
-                                                            radii=0.08, colors=[[230, 120, 30]]))
+                                                            radii=rr.Radius.ui_points(2.5),
+                                                            colors=[[230, 120, 30]]))
