@@ -1,0 +1,155 @@
+"""`strainwatch targets`: dot targets in a series of images -> CSV of positions and displacements.
+
+    strainwatch targets IMAGE... [--calibration cal.yaml] --out targets.csv [--pairs 0-1,2-3]
+
+CSV columns: ``frame,id,x_px,y_px,x_mm,y_mm,dx_mm,dy_mm,area_px,status`` (frame = the image's
+position on the command line, 0 the reference; ids stable across frames; mm columns empty without
+a calibration). With ``--pairs`` a second CSV ``<out>_pairs.csv`` has
+``frame,a,b,distance_mm,strain``. ``<out>.meta.yaml`` records which calibration produced the mm. The mm centres are free of
+perspective bias (the ellipse fit's edge is mapped to the plane and fitted there); the px columns
+are the centres of the dots' images.
+"""
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from daemon.calibration_file import CalibrationFileError, read_calibration
+from daemon.commands.calibrate import read_grey
+from dic_core.dot_targets import (CentreMethod, Polarity, centre_on_plane, SegmentationOptions, TargetStatus,
+                                  ThresholdMethod, pair_distances, segment_dots, start_tracks,
+                                  track_dots)
+from dic_core.plane_mapping import CoverageStatus, check_coverage
+
+COLUMNS = ["frame", "id", "x_px", "y_px", "x_mm", "y_mm", "dx_mm", "dy_mm", "area_px", "status"]
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "targets", help="track dot targets through images; write positions in px and mm",
+        description="Segment dark (or bright) dots, locate their centres to sub-pixel accuracy, "
+                    "keep their ids across frames and write a CSV.")
+    p.add_argument("images", nargs="+", help="images in order; the first is the reference")
+    p.add_argument("--calibration", help="calibration YAML from `strainwatch calibrate`")
+    p.add_argument("--out", required=True, help="CSV to write")
+    p.add_argument("--polarity", choices=[x.value for x in Polarity], default="dark")
+    p.add_argument("--threshold", default="otsu",
+                   help="otsu, adaptive, or a grey level for a manual threshold (default otsu)")
+    p.add_argument("--centre", choices=[c.value for c in CentreMethod], default="ellipse-fit")
+    p.add_argument("--min-area", type=float, default=12.0, help="smallest dot area (px)")
+    p.add_argument("--max-area", type=float, default=200_000.0, help="largest dot area (px)")
+    p.add_argument("--min-circularity", type=float, default=0.6)
+    p.add_argument("--max-jump", type=float, default=30.0,
+                   help="largest motion between frames beyond the prediction (px)")
+    p.add_argument("--pairs", help="target pairs for distances and strain, e.g. 0-1,2-3")
+    p.set_defaults(func=run)
+
+
+def _options(args) -> SegmentationOptions:
+    t = args.threshold.lower()
+    if t in ("otsu", "adaptive"):
+        method, level = ThresholdMethod(t), None
+    else:
+        try:
+            method, level = ThresholdMethod.MANUAL, float(t)
+        except ValueError:
+            raise ValueError(f"--threshold {args.threshold!r}: use otsu, adaptive or a grey level") from None
+    return SegmentationOptions(polarity=Polarity(args.polarity), threshold=method,
+                               manual_threshold=level, centre=CentreMethod(args.centre),
+                               min_area_px=args.min_area, max_area_px=args.max_area,
+                               min_circularity=args.min_circularity)
+
+
+def _pairs(text: str | None) -> list[tuple[int, int]]:
+    if not text:
+        return []
+    out = []
+    for item in text.split(","):
+        try:
+            a, b = (int(v) for v in item.split("-"))
+        except ValueError:
+            raise ValueError(f"--pairs item {item!r}: write pairs of target ids like 0-1,2-3") from None
+        out.append((a, b))
+    return out
+
+
+def _fmt(v: float) -> str:
+    return "" if not np.isfinite(v) else f"{v:.6f}"
+
+
+def run(args) -> int:
+    try:
+        options = _options(args)
+        pairs = _pairs(args.pairs)
+        plane, cid = None, None
+        if args.calibration:
+            cal = read_calibration(args.calibration)
+            if cal.plane is None:
+                raise ValueError(f"{args.calibration} has a camera model but no plane map; re-run "
+                                 "`strainwatch calibrate` with --plane-image (or a scale option)")
+            plane, cid = cal.plane, cal.id
+        out = Path(args.out)
+        pair_rows = []
+        ref_mm: dict[int, np.ndarray] = {}
+        warned: set[int] = set()
+        with out.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(COLUMNS)
+            state = None
+            for frame, path in enumerate(args.images):
+                dots = segment_dots(read_grey(path), options=options)
+                # perspective-free centres in mm (exact with the ellipse fit's edge points)
+                centres_mm = {(d.x_px, d.y_px): centre_on_plane(d, plane) for d in dots} \
+                    if plane is not None else {}
+                if state is None:
+                    if not dots:
+                        raise ValueError(f"{path}: no dots found in the reference image; check "
+                                         "--polarity, --threshold and --min-area")
+                    state, tracked = start_tracks(dots)
+                else:
+                    state, tracked = track_dots(state, dots, max_jump_px=args.max_jump)
+                pos_mm = {}
+                for t in tracked:
+                    xm = ym = dx = dy = float("nan")
+                    if plane is not None and t.status is not TargetStatus.LOST:
+                        xm, ym = centres_mm.get((t.x_px, t.y_px),
+                                                plane.px_to_mm([[t.x_px, t.y_px]])[0])
+                        pos_mm[t.id] = np.array([xm, ym])
+                        if frame == 0 or t.id not in ref_mm:
+                            ref_mm.setdefault(t.id, np.array([xm, ym]))
+                        dx, dy = xm - ref_mm[t.id][0], ym - ref_mm[t.id][1]
+                        if t.id not in warned:
+                            c = check_coverage(plane, [[t.x_px, t.y_px]])[0]
+                            if c.status is CoverageStatus.OUTSIDE:
+                                print(f"warning: target {t.id} (frame {frame}): {c.message}",
+                                      file=sys.stderr)
+                                warned.add(t.id)
+                    w.writerow([frame, t.id, _fmt(t.x_px), _fmt(t.y_px), _fmt(xm), _fmt(ym),
+                                _fmt(dx), _fmt(dy), _fmt(t.area_px), t.status.value])
+                    if t.status in (TargetStatus.LOST, TargetStatus.RECOVERED, TargetStatus.NEW):
+                        print(f"frame {frame}: target {t.id} {t.status.value}", file=sys.stderr)
+                for r in pair_distances(pos_mm, ref_mm, pairs) if plane is not None else []:
+                    pair_rows.append([frame, r.a, r.b, _fmt(r.distance_mm), _fmt(r.strain)])
+                print(f"[{frame + 1}/{len(args.images)}] {path}: {len(dots)} dots", file=sys.stderr)
+        if pairs:
+            if plane is None:
+                print("warning: --pairs needs --calibration (distances in mm); no pairs file written",
+                      file=sys.stderr)
+            else:
+                with Path(f"{out.with_suffix('')}_pairs.csv").open("w", newline="") as f:
+                    w = csv.writer(f)
+                    w.writerow(["frame", "a", "b", "distance_mm", "strain"])
+                    w.writerows(pair_rows)
+        Path(f"{out}.meta.yaml").write_text(yaml.safe_dump(
+            {"calibration_file": args.calibration, "calibration_id": cid,
+             "plane_mode": None if plane is None else plane.mode.value,
+             "centre_method": options.centre.value, "images": list(args.images)}, sort_keys=False))
+        print(f"wrote {out}" + (f" (mm from calibration {cid})" if cid else " (px only)"))
+        return 0
+    except (ValueError, CalibrationFileError) as e:
+        print(f"strainwatch targets: error: {e}", file=sys.stderr)
+        return 2
