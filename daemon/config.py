@@ -156,6 +156,9 @@ class RunConfig(_Strict):
     recording: RecordingConfig = RecordingConfig()
     display: DisplayConfig = DisplayConfig()
     control: ControlConfig = ControlConfig()
+    #: A calibration file from `strainwatch calibrate` (relative paths: to the config's folder).
+    #: With it, results carry millimetres and the calibration's id.
+    calibration: str | None = None
     max_frames: int | None = Field(default=None, ge=1, description="stop after this many frames")
 
     @property

@@ -42,6 +42,7 @@ class FrameMeasurement:
     #: dot targets: [{"id", "x", "y", "area_px", "status"}], and their pair distances
     dots: list[dict] | None = None
     dot_pairs: list[dict] | None = None
+    calibration_id: str | None = None
 
     def to_json(self) -> dict:
         def clean(a):
@@ -53,6 +54,7 @@ class FrameMeasurement:
             "position_mm": self.position_mm, "load_method": self.load_method,
             "tare_n": self.tare_n,
             "extensometer": self.extensometer, "dots": self.dots, "dot_pairs": self.dot_pairs,
+            "calibration": self.calibration_id,
             "points": {"x": clean(self.points[:, 0]), "y": clean(self.points[:, 1]),
                        "u": clean(self.u), "v": clean(self.v), "zncc": clean(self.zncc),
                        "status": [PointStatus(int(s)).name.lower() for s in self.status]},
@@ -93,8 +95,9 @@ def grid_points(reference: np.ndarray, roi, step: int, subset_size: int) -> np.n
 class DotTracker:
     """Dot targets of one run: found by threshold in ``roi``, identities kept across frames."""
 
-    def __init__(self, config: DotsConfig) -> None:
+    def __init__(self, config: DotsConfig, mapping=None) -> None:
         self.config = config
+        self.mapping = mapping
         self.options = SegmentationOptions(
             polarity=Polarity(config.polarity), threshold=ThresholdMethod(config.threshold),
             manual_threshold=config.manual_threshold, min_area_px=config.min_area_px,
@@ -119,18 +122,30 @@ class DotTracker:
         else:
             self._state, tracked = track_dots(self._state, found, max_jump_px=self.config.max_jump_px)
         now = {t.id: np.array([t.x_px, t.y_px]) for t in tracked if t.status != TargetStatus.LOST}
-        pairs = pair_distances(now, self._reference, self.config.pairs)
-        return ([{"id": t.id, "x": t.x_px, "y": t.y_px, "area_px": t.area_px,
-                  "status": t.status.value} for t in tracked],
-                [{"a": p.a, "b": p.b, "distance_px": p.distance_mm, "reference_px": p.reference_mm,
-                  "strain": p.strain} for p in pairs])
+        # pair_distances works in whatever unit it is given: px here, mm with a calibration
+        pairs_px = pair_distances(now, self._reference, self.config.pairs)
+        dots = [{"id": t.id, "x": t.x_px, "y": t.y_px, "area_px": t.area_px,
+                 "status": t.status.value} for t in tracked]
+        out = [{"a": p.a, "b": p.b, "distance_px": p.distance_mm, "reference_px": p.reference_mm,
+                "strain": p.strain} for p in pairs_px]
+        if self.mapping is not None:
+            mm = {i: self.mapping.px_to_mm(p)[0] for i, p in now.items()}
+            ref_mm = {i: self.mapping.px_to_mm(p)[0] for i, p in self._reference.items()}
+            for d in dots:
+                if d["id"] in mm:
+                    d["x_mm"], d["y_mm"] = (float(c) for c in mm[d["id"]])
+            for o, p in zip(out, pair_distances(mm, ref_mm, self.config.pairs)):
+                o.update(distance_mm=p.distance_mm, reference_mm=p.reference_mm, strain=p.strain)
+        return dots, out
 
 
 class Measurement:
     """Holds the reference and trackers of one run; ``measure`` is called once per analysed frame."""
 
-    def __init__(self, config: TrackingConfig) -> None:
+    def __init__(self, config: TrackingConfig, *, mapping=None) -> None:
+        """``mapping``: a ``dic_core.plane_mapping.PlaneMapping`` (pixels -> mm), or None."""
         self.config = config
+        self.mapping = mapping
         self._ext: SubsetTracker | None = None
         self._grid: SubsetTracker | None = None
         self._grid_points = np.empty((0, 2))
@@ -152,8 +167,23 @@ class Measurement:
                                            subset_size=cfg.grid.subset_size,
                                            shape_function=cfg.shape_function,
                                            search_radius=cfg.search_radius)
-        self._dots = DotTracker(cfg.dots) if cfg.dots is not None else None
+        self._dots = DotTracker(cfg.dots, self.mapping) if cfg.dots is not None else None
         self._started = True
+
+    def coverage_warnings(self) -> list[str]:
+        """Where the measurement lies outside the calibrated area (extrapolated lens model)."""
+        from dic_core.plane_mapping import CoverageStatus, check_coverage
+
+        if self.mapping is None:
+            return []
+        cfg, pts = self.config, []
+        if cfg.extensometer is not None:
+            pts += [cfg.extensometer.point_a, cfg.extensometer.point_b]
+        for roi in (cfg.grid.roi if cfg.grid else None, cfg.dots.roi if cfg.dots else None):
+            if roi is not None:
+                pts += [(roi[0], roi[1]), (roi[2], roi[1]), (roi[2], roi[3]), (roi[0], roi[3])]
+        return [r.message for r in check_coverage(self.mapping, pts)
+                if r.status is CoverageStatus.OUTSIDE]
 
     def reset(self) -> None:
         """Make the next measured frame the new reference (``strainwatch ctl reference``)."""
@@ -172,12 +202,20 @@ class Measurement:
             a, b = r.points
             da, db = np.array([r.u[0], r.v[0]]), np.array([r.u[1], r.v[1]])
             strain = extensometer_strain(a, b, da, db) if ok else None
+            if ok and self.mapping is not None:
+                # the strain in mm on the specimen plane: free of lens distortion and perspective
+                a_mm, b_mm, ca_mm, cb_mm = self.mapping.px_to_mm(np.array([a, b, a + da, b + db]))
+                l0_mm = float(np.hypot(*(b_mm - a_mm)))
+                length_mm = float(np.hypot(*(cb_mm - ca_mm)))
+                strain = (length_mm - l0_mm) / l0_mm
             ext = {"point_a": a.tolist(), "point_b": b.tolist(),
                    "current_a": (a + da).tolist(), "current_b": (b + db).tolist(),
                    "l0_px": float(np.hypot(*(b - a))),
                    "length_px": float(np.hypot(*((b + db) - (a + da)))) if ok else None,
                    "strain": strain, "zncc": [float(z) for z in r.zncc],
                    "status": "converged" if ok else "lost"}
+            if ok and self.mapping is not None:
+                ext.update(l0_mm=l0_mm, length_mm=length_mm)
         if self._grid is not None:
             g = self._grid.track(frame.image)
             pts, u, v, zncc, status = g.points, g.u, g.v, g.zncc, g.status
@@ -193,4 +231,5 @@ class Measurement:
                                 load_n=None if load.load_n is None else load.load_n - tare_n,
                                 position_mm=load.position_mm, load_method=load.method, tare_n=tare_n,
                                 points=pts, u=u, v=v, zncc=zncc, status=status, extensometer=ext,
-                                dots=dots, dot_pairs=dot_pairs)
+                                dots=dots, dot_pairs=dot_pairs,
+                                calibration_id=None if self.mapping is None else self.mapping.calibration_id)

@@ -76,7 +76,7 @@ class Run:
                  out_dir: Path, rec=None, max_frames: int | None = None,
                  metadata: dict[str, dict[str, str]] | None = None,
                  progress: Callable[[str], None] | None = None, progress_every_s: float = 2.0,
-                 t_start: float | None = None):
+                 t_start: float | None = None, mapping=None):
         self.config = config
         self.camera = camera
         self.load_source = load_source
@@ -95,7 +95,7 @@ class Run:
         self.progress_every_s = progress_every_s
         self.history = LoadHistory()
         self.device_clock = DeviceClock()
-        self.measurement = Measurement(config.tracking)
+        self.measurement = Measurement(config.tracking, mapping=mapping)
         self.stop_event = threading.Event()
         self.sync_every_s = 1.0
         self.recording_error: str | None = None
@@ -346,6 +346,9 @@ class Run:
     def run(self) -> RunSummary:
         # stamped at the run's start, before the devices opened: it comes first in the log
         self.event("start", "daemon", "run started", host_time=self.t_start)
+        for warning in self.measurement.coverage_warnings():
+            print(f"strainwatch: calibration coverage: {warning}", file=sys.stderr, flush=True)
+            self.event("warning", "calibration", warning)
         workers = {"recorder": Worker("recorder", self._record, self._fail)}
         if self.view is not None:
             workers["view"] = Worker("view", self._show, self._fail)

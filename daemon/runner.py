@@ -129,6 +129,20 @@ def execute(config: RunConfig, *, out_dir: Path, sink: Sink, max_frames: int | N
     rrd_path = out_dir / "run.rrd"
     config_text = config_path.read_text(encoding="utf-8") if config_path else None
     t_start = time.monotonic()
+    mapping, calibration_meta = None, None
+    if config.calibration:
+        from daemon.calibration_file import CalibrationFileError, load_plane_mapping
+
+        cal_path = Path(config.calibration)
+        if not cal_path.is_absolute() and config_path is not None:
+            cal_path = config_path.parent / cal_path
+        try:
+            mapping = load_plane_mapping(cal_path)
+        except CalibrationFileError as err:
+            print(f"strainwatch: {err}", file=sys.stderr)
+            return 2
+        calibration_meta = {"path": str(cal_path.resolve()), "id": mapping.calibration_id,
+                            "yaml": cal_path.read_text(encoding="utf-8")}
     rig = None
     if config.uses_simulation:
         from drivers.simulated.rig import SimulatedRig
@@ -165,8 +179,10 @@ def execute(config: RunConfig, *, out_dir: Path, sink: Sink, max_frames: int | N
             }
             if rig is not None:
                 metadata["strainwatch.simulation"] = {"rig": json.dumps(rig.describe())}
+            if calibration_meta is not None:
+                metadata["strainwatch.calibration"] = calibration_meta
             run = Run(config, camera=camera, load_source=load, out_dir=out_dir, rec=rec,
-                      max_frames=max_frames, metadata=metadata, t_start=t_start)
+                      max_frames=max_frames, metadata=metadata, t_start=t_start, mapping=mapping)
             run.recorder.add_metadata("strainwatch.timeline", {"run_start_host_time": repr(run.t_start)})
             if config.control.enabled:
                 chosen = control_socket or (Path(config.control.socket) if config.control.socket

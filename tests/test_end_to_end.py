@@ -226,3 +226,29 @@ def test_replay_of_a_hostile_mcap_is_a_clear_error_with_bounded_memory(demo_run,
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr and "MemoryError" not in r.stderr
     assert "strainwatch:" in r.stderr
+
+
+def test_results_in_mm_carry_the_calibration_that_produced_them(tmp_path):
+    r = strainwatch("calibrate", "--mm-per-px", "0.08", "--out", str(tmp_path / "cal.yaml"))
+    assert r.returncode == 0, r.stderr
+    cfg = demo_config(tmp_path, grid=False)
+    text = cfg.read_text() + "calibration: cal.yaml\n"  # relative to the config's folder
+    cfg.write_text(text)
+    out = tmp_path / "out"
+    r = strainwatch("run", "-c", str(cfg), "--headless", "--frames", "12", "--out", str(out),
+                    "--socket", str(tmp_path / "c.sock"))
+    assert r.returncode == 0, r.stdout + r.stderr
+    log = RunLog(out / "run.mcap")
+    assert log.metadata["strainwatch.calibration"]["id"] == "fixed-0.08mm/px"
+    for res in log.messages[RESULTS_TOPIC]:
+        assert res["calibration"] == "fixed-0.08mm/px"
+        ext = res["extensometer"]
+        assert ext["l0_mm"] == pytest.approx(50.0, abs=1e-9)  # 625 px at 0.08 mm/px
+        assert ext["strain"] == pytest.approx(ext["length_mm"] / ext["l0_mm"] - 1, abs=1e-12)
+        dots = {d["id"]: d for d in res["dots"]}
+        assert dots[0]["x_mm"] == pytest.approx(0.08 * dots[0]["x"])
+        assert res["dot_pairs"][0]["reference_mm"] == pytest.approx(0.08 * res["dot_pairs"][0]["reference_px"])
+    # a broken calibration file is one clear error before anything opens
+    (tmp_path / "cal.yaml").write_text("strainwatch_calibration: 1\nid: x\n")
+    r = strainwatch("run", "-c", str(cfg), "--headless", "--frames", "3", "--out", str(tmp_path / "o2"))
+    assert r.returncode == 2 and "cal.yaml" in r.stderr and "Traceback" not in r.stderr
