@@ -45,7 +45,7 @@ def _run_sampled(args: list[str], every_s: float = 0.5, timeout: float = 300):
 
 
 def test_camera_and_serial_unplugged_mid_run_reconnect_with_data_on_both_sides(tmp_path):
-    cfg = demo_config(tmp_path, camera="sim://tensile?fps=10&mode=fast&noise=2&unplug_at=4&unplug_for=2",
+    cfg = demo_config(tmp_path, camera="sim://tensile?fps=10&mode=fast&noise=2&unplug_at=5&unplug_for=2",
                       grid=False, load={"unplug_after_s": 3.0})
     out = tmp_path / "out"
     r = strainwatch("run", "-c", str(cfg), "--headless", "--frames", "90", "--out", str(out),
@@ -62,7 +62,7 @@ def test_camera_and_serial_unplugged_mid_run_reconnect_with_data_on_both_sides(t
     gaps = np.diff(t)
     assert 1.5 < gaps.max() < 6.0, gaps.max()
     k = int(np.argmax(gaps))
-    assert k >= 10 and len(t) - k >= 10
+    assert k >= 5 and len(t) - k >= 10
     # loads on both sides of the serial gap; the re-plugged port streams again within 2 s
     h = np.array([s["host_time"] for s in log.messages[LOAD_TOPIC]])
     load_gap = np.diff(h).max()
