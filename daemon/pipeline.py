@@ -37,6 +37,7 @@ from daemon.segments import SegmentedRecorder
 from daemon.supervision import SupervisedDevice
 from daemon.workers import END, LatestSlot, Worker, put_or_count
 from drivers.base import Camera, EndOfStream, Frame, LoadSource
+from drivers.triggers import Observation
 
 
 @dataclass
@@ -141,12 +142,18 @@ class Run:
     def _capture(self) -> None:
         try:
             while not self.stop_event.is_set():
+                if self.camera.wants_observations:  # a camera triggered on load or strain
+                    self.camera.observe(Observation(time_s=self.test_time(time.monotonic()),
+                                                    load_n=self._last["load"],
+                                                    strain=self._last["strain"]))
                 try:
                     frame = self.camera_link.read(timeout=0.25)
                 except EndOfStream:
                     self.summary.stop_reason = "end of the recorded or simulated test"
                     self.stop_event.set()
                     break
+                for t, kind, text in self.camera.events():
+                    self.event(kind, "camera", text, host_time=t)
                 if frame is None:
                     continue
                 self.summary.frames_captured += 1

@@ -27,7 +27,7 @@ import numpy as np
 
 __all__ = ["Verdict", "CheckResult", "analysis_region", "histogram_checks", "contrast_check",
            "focus_check", "sharpness", "reblur_ratio", "mean_intensity_gradient", "roi_checks", "noise_check",
-           "grey_noise", "rate_check", "clock_check", "controls_check", "worst"]
+           "grey_noise", "noise_fits_a_static_scene", "rate_check", "clock_check", "controls_check", "worst"]
 
 
 class Verdict(str, enum.Enum):
@@ -187,6 +187,17 @@ def focus_check(image: np.ndarray, *, region=None, noise_sigma: float = 0.0, war
     of 3-6 px; a coarser pattern reads lower even in focus."""
     r = reblur_ratio(image, region=region, noise_sigma=noise_sigma)
     s = sharpness(image, region=region, noise_sigma=noise_sigma)
+    if noise_sigma > 0:
+        # When the fine detail is weaker than the noise's share of the Laplacian, the ratio is
+        # the scatter of the noise subtraction (measured: 1.1 true read as 1.8): a speckle with no
+        # detail left above the sensor noise is out of focus (or has no contrast).
+        px = _crop(image, region)
+        lap = cv2.Laplacian(px.astype(np.float64), cv2.CV_64F, ksize=1)[1:-1, 1:-1]
+        noise_part = noise_sigma ** 2 * _noise_gain(None)[1]
+        if lap.var() - noise_part < noise_part:
+            return CheckResult("focus", Verdict.FAIL, "no fine detail above the sensor noise",
+                               "refocus (turn the focus ring until check reports a sharpness), "
+                               "and check the speckle has contrast")
     v = Verdict.FAIL if r < fail else Verdict.WARN if r < warn else Verdict.OK
     return CheckResult("focus", v, f"re-blur ratio {r:.2f} (OK >= {warn:g}); sharpness {s:.3f} "
                        "(variance of the Laplacian / grey variance, noise removed: maximise it)",
@@ -247,6 +258,16 @@ def roi_checks(shape: tuple[int, int], *, roi: Sequence[float] | None = None,
     return out
 
 
+def noise_fits_a_static_scene(image: np.ndarray, noise_sigma: float, *, region=None) -> bool:
+    """Whether frame-to-frame differences of ``noise_sigma`` grey RMS can be sensor noise: white
+    noise of that size would put ``20 sigma^2`` into the Laplacian's variance of one frame, and
+    it cannot hold more than the frame has. Frames that differ by more show a moving scene (a
+    running test, vibration, flicker), not the camera's noise."""
+    px = _crop(image, region).astype(np.float64)
+    lap = cv2.Laplacian(px, cv2.CV_64F, ksize=1)[1:-1, 1:-1]
+    return noise_sigma ** 2 * _noise_gain(None)[1] <= 0.9 * lap.var()
+
+
 def grey_noise(frames: Sequence[np.ndarray], *, region=None) -> float:
     """Temporal grey-level noise (grey levels RMS) of a static scene: the RMS difference of
     consecutive frames over sqrt(2), averaged over the pairs."""
@@ -272,7 +293,7 @@ def noise_check(frames: Sequence[np.ndarray], *, region=None, subset_size: int =
         v = Verdict.INFO
     out.append(CheckResult("frame-to-frame grey noise", v,
                            f"{sigma:.2f} grey RMS ({100 * rel:.2f} % of full scale)"
-                           + ("" if static else "; the frames are a recording, not a static scene"),
+                           + ("" if static else "; the frames are not of a static scene (a recording, or it moved)"),
                            "more light and less gain (ISO); check nothing moves or flickers (mains "
                            "lighting at a frame rate that beats with 50/100 Hz)"))
     if mig > 0:
@@ -341,10 +362,14 @@ def clock_check(device_times: Sequence[float], host_times: Sequence[float], *,
 def controls_check(description: dict[str, Any]) -> CheckResult:
     """Exposure, focus and white balance as the camera driver reports them (``describe()``)."""
     controls = description.get("controls")
+    driver = description.get("driver", "this camera")
+    if controls is None and driver in ("SimulatedCamera", "FileCamera", "UnpluggedCamera"):
+        return CheckResult("exposure / focus / white balance", Verdict.INFO,
+                           f"not reported by {driver} (simulated or recorded: fixed by construction)")
     if controls is None:
         return CheckResult("exposure / focus / white balance", Verdict.INFO,
-                           f"not reported by {description.get('driver', 'this camera')} "
-                           "(simulated or recorded: fixed by construction)")
+                           f"not reported by {driver}: set manual exposure (M), manual focus (MF) "
+                           "and a fixed white balance on the camera itself")
     refused = description.get("refused") or []
     applied = [f"{c['name']}={c['readback']}" for c in controls if c.get("status") == "applied"]
     if refused:

@@ -112,8 +112,20 @@ class Device(abc.ABC):
 class Camera(Device):
     """A source of frames. ``read`` returns a Frame, None on timeout, or raises EndOfStream."""
 
+    #: True for a triggered camera whose policy fires on load or strain: the daemon then feeds
+    #: it ``observe(drivers.triggers.Observation(...))`` from the capture thread before each read.
+    wants_observations: bool = False
+
     @abc.abstractmethod
     def read(self, timeout: float = 1.0) -> Frame | None: ...
+
+    def observe(self, observation) -> float | None:
+        """The test's latest state (time, load, strain), for cameras triggered on it."""
+        return None
+
+    def events(self) -> list[tuple[float, str, str]]:
+        """Drain ``(host_time, kind, text)`` events (refused controls, drops, lost shots)."""
+        return []
 
 
 class LoadSource(Device):

@@ -33,10 +33,24 @@ def _noise_floor_engine():
 
 def _grab_frames(camera, count: int, timeout_s: float) -> tuple[list, list[float], str | None]:
     """Up to ``count`` frames, each within ``timeout_s``; a triggered camera is fired for each."""
-    frames, receipt, problem = [], [], None
     trigger = getattr(camera, "trigger", None)
+    # a triggered camera is fired here, once per frame, whatever its policy (a 30 s interval or a
+    # load step would keep the check waiting): the policy rests meanwhile
+    policy = getattr(camera, "policy", None)
+    rests = callable(trigger) and policy is not None
+    if rests:
+        camera.policy = None
+    try:
+        return _grab(camera, count, timeout_s, trigger if callable(trigger) else None)
+    finally:
+        if rests:
+            camera.policy = policy
+
+
+def _grab(camera, count: int, timeout_s: float, trigger) -> tuple[list, list[float], str | None]:
+    frames, receipt, problem = [], [], None
     for _ in range(count):
-        if callable(trigger) and getattr(camera, "policy", None) is None:
+        if trigger is not None:
             trigger()
         deadline = time.monotonic() + timeout_s
         frame = None
@@ -72,7 +86,8 @@ def camera_checks(config: RunConfig, camera, *, frames: int = 5, timeout_s: floa
                            f"{len(got)} frame(s) of {shape[1]} x {shape[0]} {got[0].image.dtype}"
                            + (f"; {problem}" if problem else ""),
                            "the camera delivered fewer frames than asked: see the rate below"))
-    requested = description.get("fps") or (description.get("requested") or {}).get("fps")
+    requested = (description.get("fps") or (description.get("actual") or {}).get("fps")
+                 or (description.get("requested") or {}).get("fps"))
     out += sc.rate_check([f.host_time for f in got], [f.index for f in got],
                          requested_fps=requested, what="camera")
     lag = np.asarray(receipt) - np.asarray([f.host_time for f in got])
@@ -92,13 +107,21 @@ def camera_checks(config: RunConfig, camera, *, frames: int = 5, timeout_s: floa
     mean = np.mean([f.image.astype(np.float64) for f in got], axis=0)
     out += sc.histogram_checks(first, region=region)
     out.append(sc.contrast_check(first, region=region))
-    noise = sc.grey_noise([f.image for f in got], region=region) if len(got) >= 2 and \
-        not isinstance(camera, FileCamera) else 0.0
+    static = not isinstance(camera, FileCamera)
+    noise = sc.grey_noise([f.image for f in got], region=region) if len(got) >= 2 and static else 0.0
+    if noise and not sc.noise_fits_a_static_scene(first, noise, region=region):
+        out.append(CheckResult("static scene", Verdict.WARN,
+                               f"consecutive frames differ by {noise:.1f} grey RMS, more than sensor "
+                               "noise can: the scene moved, so the noise figures below are not the "
+                               "camera's",
+                               "run check with the specimen at rest, nothing vibrating, steady light"))
+        static, noise = False, 0.0
     # the mean of K frames keeps 1/sqrt(K) of the noise: subtract that much from the focus figures
-    out.append(sc.focus_check(mean, region=region, noise_sigma=noise / np.sqrt(len(got))))
+    # (the mean of a moving scene is blurred by the motion: judge one frame then)
+    out.append(sc.focus_check(mean if static else first, region=region,
+                              noise_sigma=noise / np.sqrt(len(got))))
     out += sc.roi_checks(shape, roi=roi, points=points, grid_subset=grid_subset,
                          extensometer_subset=ext_subset)
-    static = not isinstance(camera, FileCamera)
     subset = grid_subset or ext_subset or 31
     if len(got) >= 2:
         out += sc.noise_check([f.image for f in got], region=region, subset_size=subset, static=static)
@@ -145,7 +168,7 @@ def _engine_noise_floor(images, box, subset: int, step: int, static: bool) -> Ch
             + f"; {nf.n_points} points, "
             f"{100 * nf.converged_fraction:.0f} % converged")
     if not static:
-        return CheckResult(name, Verdict.INFO, text + "; the frames are a recording, not a static scene")
+        return CheckResult(name, Verdict.INFO, text + "; the frames are not of a static scene")
     bad = nf.displacement > 0.05 or nf.converged_fraction < 0.8
     warn = nf.displacement > 0.02 or nf.converged_fraction < 0.95
     return CheckResult(name, Verdict.FAIL if bad else Verdict.WARN if warn else Verdict.OK, text,

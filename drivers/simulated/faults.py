@@ -46,6 +46,16 @@ class UnpluggedCamera(Camera):
             raise DeviceDisconnected("camera stopped answering: cable unplugged (simulated)")
         return self.camera.read(timeout)
 
+    @property
+    def wants_observations(self) -> bool:
+        return self.camera.wants_observations
+
+    def observe(self, observation):
+        return self.camera.observe(observation)
+
+    def events(self) -> list[tuple[float, str, str]]:
+        return self.camera.events()
+
     def describe(self) -> dict:
         return {**self.camera.describe(), "fault": {"unplug_at_s": self.unplug_at_s,
                                                     "unplug_for_s": self.unplug_for_s}}
