@@ -139,3 +139,33 @@ def test_disk_full_stops_recording_cleanly_and_keeps_the_file_valid(tmp_path):
     frames = [m for topic, _, m in read_messages(out / "run.mcap", ["/camera/image"])]
     assert 5 <= len(frames) < 40  # everything up to the last whole chunk
     assert (out / "run.mcap").stat().st_size <= limit
+
+
+def test_kill_9_of_the_daemon_itself_recovers_all_but_the_last_second(tmp_path):
+    cfg = demo_config(tmp_path, grid=False)
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "daemon.cli", "run", "-c", str(cfg), "--headless",
+                             "--out", str(out), "--socket", str(tmp_path / "c.sock")],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:  # the first status line: frames are being recorded
+            if "recorded" in proc.stdout.readline():
+                break
+        time.sleep(random.Random(9).uniform(1.0, 3.0))
+        killed_at = time.monotonic()
+        proc.kill()
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    report = recover(out / "run.mcap", tmp_path / "fixed.mcap")
+    assert report.stopped_at != "complete file"  # it really was cut off
+    with open(tmp_path / "fixed.mcap", "rb") as f:
+        reader = make_reader(f)
+        offset = float({m.name: m.metadata for m in reader.iter_metadata()}
+                       ["strainwatch.clock"]["monotonic_to_unix_offset_s"])
+    frames = [t for topic, t, _ in read_messages(tmp_path / "fixed.mcap", ["/camera/image"])]
+    assert len(frames) >= 5
+    lost_s = killed_at - (frames[-1] / 1e9 - offset)
+    assert lost_s <= 1.5, lost_s  # the last fsynced chunk: at most the 1 s flush interval (+ margin)
