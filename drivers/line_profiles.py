@@ -7,12 +7,18 @@ raw counts, and which lines mean "overload" or "device error".
 
 Parsing never raises anything but :class:`LineParseError` for a line it cannot read, so a reader
 loop can count the line and carry on with the next one.
+
+Profiles are data: the vendor profiles ship as YAML files in ``drivers/load_profiles/`` and a lab
+adds its own device with a YAML file of the same keys (``profile: path/to/my-gauge.yaml`` in the
+config), optionally starting from a shipped one (``base: mark10``) and changing a few keys.
 """
 from __future__ import annotations
 
 import enum
+import math
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 __all__ = [
@@ -24,6 +30,7 @@ __all__ = [
     "ParsedLine",
     "PROFILES",
     "get_profile",
+    "load_profile_file",
     "newtons_per_unit",
     "millimetres_per_unit",
 ]
@@ -81,6 +88,7 @@ class ParsedLine:
     position_mm: float | None = None
     device_time: float | None = None
     status: str | None = None
+    unit: str | None = None  # the unit as the line spelled it (or the profile's load_unit)
 
 
 def newtons_per_unit(unit: str) -> float:
@@ -101,6 +109,17 @@ def millimetres_per_unit(unit: str) -> float:
         raise ValueError(
             f"unknown length unit {unit!r}: use one of {sorted(LENGTH_UNITS_MM)}"
         ) from None
+
+
+def _number(line: str, what: str, text: str | None) -> float:
+    """A finite float from a regex group, else LineParseError (``1e999`` and ``nan`` are not loads)."""
+    try:
+        value = float(text)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise LineParseError(f"line {_show(line)}: {what} {text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise LineParseError(f"line {_show(line)}: {what} {text!r} is not a finite number")
+    return value
 
 
 def _show(line: str | bytes, limit: int = 80) -> str:
@@ -139,6 +158,22 @@ class LineProfile:
         Longest line (bytes, without terminator) a reader accepts before cutting it.
     example : str
         A line the device sends, quoted in error messages (checked to parse at construction).
+    query : bytes or None
+        The poll command (``b"?\\r"`` for a Mark-10). A profile with a query is read in poll mode:
+        send it, wait for the reply, stamp the reply at the midpoint of send and receipt.
+    reply_timeout_s : float
+        Poll mode: how long to wait for a reply before counting a ``no-reply`` and polling again.
+    baudrate : int or None
+        The device's usual line speed, used when the config gives none.
+    unit_aliases : mapping of str to str
+        Device spellings of units that are not standard names, e.g. ``{"K": "kgf"}`` for a gauge
+        that prints one letter.
+    description : str
+        One line for people: the device and what to check on it.
+    discard_first_line : bool
+        Stream mode: read the first line after each (re)connect as partial. For formats whose
+        tail still parses (bare numbers, CSV: the tail of ``123456,-84213`` is ``56,-84213``)
+        a line cut by the open would otherwise be read as a wrong value.
     """
 
     name: str
@@ -154,9 +189,16 @@ class LineProfile:
     encoding: str = "ascii"
     max_line_length: int = 256
     example: str = ""
+    query: bytes | None = None
+    reply_timeout_s: float = 0.5
+    baudrate: int | None = None
+    unit_aliases: tuple[tuple[str, str], ...] = ()
+    description: str = ""
+    discard_first_line: bool = False
     _regex: re.Pattern = field(init=False, repr=False, compare=False)
     _overload: re.Pattern | None = field(init=False, repr=False, compare=False)
     _error: re.Pattern | None = field(init=False, repr=False, compare=False)
+    _aliases: dict = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.terminator, bytes) or not self.terminator:
@@ -165,6 +207,28 @@ class LineProfile:
             )
         if self.max_line_length < 1:
             raise ValueError(f"profile {self.name!r}: max_line_length must be >= 1")
+        if self.query is not None and (not isinstance(self.query, bytes) or not self.query):
+            raise ValueError(
+                f"profile {self.name!r}: query must be non-empty bytes such as b'?\\r', or None "
+                f"for a device that streams"
+            )
+        if not self.reply_timeout_s > 0:
+            raise ValueError(f"profile {self.name!r}: reply_timeout_s must be > 0 seconds")
+        if self.baudrate is not None and self.baudrate <= 0:
+            raise ValueError(f"profile {self.name!r}: baudrate must be > 0 (e.g. 9600, 115200)")
+        aliases = self.unit_aliases
+        if isinstance(aliases, dict):
+            aliases = tuple(aliases.items())
+        aliases = tuple((str(k), str(v)) for k, v in aliases)
+        for spelled, unit in aliases:
+            try:
+                newtons_per_unit(unit)
+            except ValueError as exc:
+                raise ValueError(
+                    f"profile {self.name!r}: unit_aliases {spelled!r}: {exc}"
+                ) from None
+        object.__setattr__(self, "unit_aliases", aliases)
+        object.__setattr__(self, "_aliases", dict(aliases))
         regexes = {}
         for attr in ("pattern", "overload_pattern", "error_pattern"):
             text = getattr(self, attr)
@@ -236,34 +300,22 @@ class LineProfile:
                 f"line {_show(text)} does not match profile {self.name!r} (expected {hint})"
             )
         groups = match.groupdict()
-        try:
-            value = float(groups["load"])
-        except (TypeError, ValueError):
-            raise LineParseError(
-                f"line {_show(text)}: load {groups['load']!r} is not a number"
-            ) from None
+        value = _number(text, "load", groups["load"])
         unit = groups.get("unit") or self.load_unit
         try:
-            factor = newtons_per_unit(unit)
+            factor = newtons_per_unit(self._aliases.get(unit, unit))
         except ValueError as exc:
             raise LineParseError(f"line {_show(text)}: {exc}") from None
         load_n = (value * self.scale + self.offset) * factor
+        if not math.isfinite(load_n):
+            raise LineParseError(f"line {_show(text)}: load {groups['load']!r} is out of range")
         position_mm = None
         if groups.get("position") not in (None, ""):
-            try:
-                position_mm = float(groups["position"]) * millimetres_per_unit(self.position_unit)
-            except ValueError:
-                raise LineParseError(
-                    f"line {_show(text)}: position {groups['position']!r} is not a number"
-                ) from None
+            position_mm = _number(text, "position", groups["position"]) * millimetres_per_unit(
+                self.position_unit)
         device_time = None
         if groups.get("device_time") not in (None, ""):
-            try:
-                device_time = float(groups["device_time"]) * self.device_time_scale
-            except ValueError:
-                raise LineParseError(
-                    f"line {_show(text)}: device time {groups['device_time']!r} is not a number"
-                ) from None
+            device_time = _number(text, "device time", groups["device_time"]) * self.device_time_scale
         return ParsedLine(
             LineKind.READING,
             raw=text,
@@ -271,11 +323,12 @@ class LineProfile:
             position_mm=position_mm,
             device_time=device_time,
             status=groups.get("status"),
+            unit=unit,
         )
 
     # --- configuration -------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON/YAML types (terminator as text with escapes)."""
+        """Plain JSON/YAML types (terminator and query as text)."""
         return {
             "name": self.name,
             "pattern": self.pattern,
@@ -290,21 +343,67 @@ class LineProfile:
             "encoding": self.encoding,
             "max_line_length": self.max_line_length,
             "example": self.example,
+            "query": None if self.query is None else self.query.decode("latin-1"),
+            "reply_timeout_s": self.reply_timeout_s,
+            "baudrate": self.baudrate,
+            "unit_aliases": dict(self.unit_aliases),
+            "description": self.description,
+            "discard_first_line": self.discard_first_line,
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "LineProfile":
-        """Build a profile from plain types (as from YAML); unknown keys are an error."""
-        allowed = set(cls.__dataclass_fields__) - {"_regex", "_overload", "_error"}
+    def from_dict(cls, data: dict[str, Any], *, source: str = "line profile") -> "LineProfile":
+        """Build a profile from plain types (as from YAML).
+
+        ``base: NAME`` starts from that built-in profile and changes only the keys given. An
+        unknown key or a value of the wrong type is a ``ValueError`` naming the key and ``source``.
+        """
+        if not isinstance(data, dict):
+            raise ValueError(f"{source}: a line profile is a mapping of keys (name:, pattern:, ...)")
+        allowed = set(_KEY_TYPES) | {"base"}
         unknown = set(data) - allowed
         if unknown:
             raise ValueError(
-                f"unknown line-profile keys {sorted(unknown)}: allowed keys are {sorted(allowed)}"
+                f"{source}: unknown line-profile keys {sorted(unknown)} (check the spelling); "
+                f"allowed keys are {sorted(allowed)}"
             )
         values = dict(data)
-        if isinstance(values.get("terminator"), str):
-            values["terminator"] = values["terminator"].encode("latin-1")
-        return cls(**values)
+        base_name = values.pop("base", None)
+        if base_name is not None:
+            base = get_profile(str(base_name)).to_dict()
+            base.update(values)
+            values = base
+        for key, value in list(values.items()):
+            kinds = _KEY_TYPES[key]
+            if value is None and type(None) in kinds:
+                continue
+            if float in kinds and isinstance(value, int) and not isinstance(value, bool):
+                values[key] = value = float(value)
+            if not isinstance(value, kinds) or isinstance(value, bool) and bool not in kinds:
+                names = " or ".join("null" if k is type(None) else k.__name__ for k in kinds)
+                raise ValueError(f"{source}: key {key!r} must be {names}, got {value!r}")
+        for key in ("name", "pattern"):
+            if key not in values:
+                raise ValueError(f"{source}: key {key!r} is required")
+        for key in ("terminator", "query"):
+            if isinstance(values.get(key), str):
+                values[key] = values[key].encode("latin-1")
+        try:
+            return cls(**values)
+        except ValueError as exc:
+            raise ValueError(f"{source}: {exc}") from None
+
+
+#: The YAML type of every profile key (for the error that names a bad key).
+_KEY_TYPES: dict[str, tuple[type, ...]] = {
+    "name": (str,), "pattern": (str,), "terminator": (str, bytes), "load_unit": (str,),
+    "position_unit": (str,), "scale": (float,), "offset": (float,),
+    "device_time_scale": (float,), "overload_pattern": (str, type(None)),
+    "error_pattern": (str, type(None)), "encoding": (str,), "max_line_length": (int,),
+    "example": (str,), "query": (str, bytes, type(None)), "reply_timeout_s": (float,),
+    "baudrate": (int, type(None)), "unit_aliases": (dict,), "description": (str,),
+    "discard_first_line": (bool,),
+}
 
 
 _NUM = r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?"
@@ -333,16 +432,53 @@ GENERIC_CSV = LineProfile(
     example="12.345,1234.5,1.234",
 )
 
-PROFILES: dict[str, LineProfile] = {p.name: p for p in (STRAINWATCH_SIM, GENERIC_CSV)}
+#: Where the vendor profiles live (one YAML file per device; the file name is the profile name).
+PROFILE_DIR = Path(__file__).with_name("load_profiles")
 
 
-def get_profile(profile: "LineProfile | str") -> LineProfile:
-    """A profile object, or the built-in profile of that name."""
+def load_profile_file(path: str | Path) -> LineProfile:
+    """Read a line profile from a YAML file; ``ValueError`` names the file and the bad key."""
+    import yaml
+
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ValueError(f"cannot read line profile {path}: {exc.strerror or exc}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ValueError(f"line profile {path} is not valid YAML: {exc}") from None
+    if isinstance(data, dict):
+        data.setdefault("name", path.stem)
+    return LineProfile.from_dict(data, source=f"line profile {path}")
+
+
+def _shipped_profiles() -> dict[str, LineProfile]:
+    out = {p.name: p for p in (STRAINWATCH_SIM, GENERIC_CSV)}
+    for file in sorted(PROFILE_DIR.glob("*.yaml")):
+        profile = load_profile_file(file)
+        out[profile.name] = profile
+    return out
+
+
+PROFILES: dict[str, LineProfile] = {}  # filled below, once the loader can use get_profile
+
+
+def get_profile(profile: "LineProfile | str | Path") -> LineProfile:
+    """A profile object, a built-in profile by name, or a profile read from a YAML file path."""
     if isinstance(profile, LineProfile):
         return profile
-    try:
-        return PROFILES[profile]
-    except KeyError:
-        raise ValueError(
-            f"unknown line profile {profile!r}: use one of {sorted(PROFILES)} or give a LineProfile"
-        ) from None
+    text = str(profile)
+    if text in PROFILES:
+        return PROFILES[text]
+    if isinstance(profile, Path) or text.endswith((".yaml", ".yml")) or "/" in text:
+        return load_profile_file(text)
+    raise ValueError(
+        f"unknown line profile {text!r}: use one of {sorted(PROFILES)}, or the path of a YAML "
+        f"profile file (see drivers/load_profiles/ for examples)"
+    )
+
+
+PROFILES.update({p.name: p for p in (STRAINWATCH_SIM, GENERIC_CSV)})
+PROFILES.update(_shipped_profiles())

@@ -6,95 +6,36 @@ its terminator arrived, parses it with a :class:`~drivers.line_profiles.LineProf
 lines at connect, boot banners, garbage, over-long lines, overload tokens and unplugs are counted
 and reported as events (:meth:`SerialLoadSource.events`), and the next good line is kept.
 
+Two modes, chosen by the profile: *stream* (the device talks on its own; each line is stamped when
+its terminator arrived) and *poll* (the profile has a ``query``: the reader sends it at
+``poll_rate_hz``, waits for the reply and stamps it at the midpoint of send and receipt, less the
+two lines' wire time, so the stamp is off by at most half the round trip; the measured round trip
+is in :meth:`describe`).
+:class:`~drivers.line_reader.LineReader` is the framing and classification without thread or port.
+
 pyserial discards what is already waiting in the OS buffer when it opens a port (and so on every
 reconnect): bytes a device sent while nobody had the port open are lost, as on any serial line.
 """
 from __future__ import annotations
 
 import collections
+import dataclasses
+import statistics
 import threading
 import time
-from dataclasses import asdict, dataclass
-from typing import Any, Iterator
+from dataclasses import asdict
+from typing import Any
 
 import serial
 
 from drivers.base import DeviceConfigError, DeviceDisconnected, DeviceError, LoadSample, LoadSource
-from drivers.line_profiles import LineKind, LineParseError, LineProfile, get_profile
-
-__all__ = ["LineFramer", "ReaderCounters", "SerialLoadSource"]
-
-#: Event kinds reported by the reader.
-EVENT_KINDS = (
-    "partial", "banner", "garbage", "overlong", "overload", "device-error",
-    "disconnected", "reconnected", "queue-overflow", "failed",
+from drivers.line_profiles import LineProfile, get_profile
+from drivers.line_reader import (  # re-exported: the reader's parts are part of this module's API
+    BAD_LINES, EVENT_KINDS, LineFramer, LineOutcome, LineReader, ReaderCounters,
 )
 
-
-class LineFramer:
-    """Cut a byte stream into lines at ``terminator``; a line longer than ``max_length`` is cut.
-
-    ``feed`` yields ``(line_bytes, overlong)``: an over-long line is yielded once, truncated to
-    ``max_length`` bytes with ``overlong=True``, and the rest of it up to the next terminator is
-    dropped, so the line after it is framed intact.
-    """
-
-    def __init__(self, terminator: bytes, max_length: int) -> None:
-        self.terminator = terminator
-        self.max_length = max_length
-        self._buf = bytearray()
-        self._discarding = False
-
-    def reset(self) -> None:
-        self._buf.clear()
-        self._discarding = False
-
-    @property
-    def pending(self) -> bytes:
-        return bytes(self._buf)
-
-    def feed(self, data: bytes) -> Iterator[tuple[bytes, bool]]:
-        self._buf += data
-        term = self.terminator
-        while True:
-            idx = self._buf.find(term)
-            if idx < 0:
-                if not self._discarding and len(self._buf) > self.max_length:
-                    head = bytes(self._buf[: self.max_length])
-                    self._discarding = True
-                    yield head, True
-                if self._discarding:
-                    # keep a possible start of the terminator so it is still found next time
-                    keep = len(term) - 1
-                    del self._buf[: max(0, len(self._buf) - keep)]
-                return
-            line = bytes(self._buf[:idx])
-            del self._buf[: idx + len(term)]
-            if self._discarding:
-                self._discarding = False
-                continue
-            if len(line) > self.max_length:
-                yield line[: self.max_length], True
-                continue
-            yield line, False
-
-
-@dataclass
-class ReaderCounters:
-    """What the reader has seen since open (over all reconnects)."""
-
-    lines: int = 0        # framed lines, good or bad
-    samples: int = 0      # good readings queued
-    partial: int = 0      # first unreadable line after a (re)connect: the port opened mid-line
-    banner: int = 0       # further unreadable lines before the first good line after connect
-    garbage: int = 0      # unreadable lines after a good line
-    overlong: int = 0     # lines cut at max_line_length
-    overload: int = 0     # overload lines from the device
-    device_errors: int = 0
-    disconnects: int = 0
-    reconnects: int = 0
-    dropped: int = 0      # samples dropped because nobody read the full queue
-
+__all__ = ["EVENT_KINDS", "LineFramer", "LineOutcome", "LineReader", "ReaderCounters",
+           "SerialLoadSource"]
 
 class _SampleQueue:
     """Bounded FIFO that drops the oldest item when full (and says so), with a wake-up on stop."""
@@ -144,10 +85,19 @@ class SerialLoadSource(LoadSource):
     url : str
         Anything ``serial.serial_for_url`` opens: ``/dev/ttyUSB0``, ``/dev/serial/by-id/...``,
         ``socket://host:port``, ``loop://``.
-    baudrate : int
-        Line speed (ignored by ptys and sockets).
+    baudrate : int or None
+        Line speed (ignored by ptys and sockets); None takes the profile's (else 115200).
     profile : LineProfile or str
-        How lines are read; a name picks a built-in profile (``strainwatch-sim``, ``generic-csv``).
+        How lines are read: a built-in name (``mark10``, ``imada``, ``omega-dp41``,
+        ``weighing-indicator``, ``hx711-csv``, ``generic-csv``, ``strainwatch-sim``) or the path
+        of a YAML profile.
+    mode : {"auto", "stream", "poll"}
+        ``auto`` polls when the profile has a ``query``, else listens.
+    poll_rate_hz : float
+        Poll mode: queries per second (a reply that comes late delays the next query).
+    dtr : bool or None
+        State of DTR when the port opens; ``False`` keeps most Arduinos from resetting. None
+        leaves pyserial's default (DTR asserted). Ports that refuse it (ptys) are opened without.
     queue_size : int
         Samples held for the consumer; when full the oldest is dropped and counted.
     reconnect : bool
@@ -162,8 +112,11 @@ class SerialLoadSource(LoadSource):
         self,
         url: str,
         *,
-        baudrate: int = 115200,
+        baudrate: int | None = 115200,
         profile: LineProfile | str = "strainwatch-sim",
+        mode: str = "auto",
+        poll_rate_hz: float = 10.0,
+        dtr: bool | None = None,
         queue_size: int = 10000,
         reconnect: bool = True,
         reconnect_give_up_s: float | None = None,
@@ -177,8 +130,19 @@ class SerialLoadSource(LoadSource):
             self.profile = get_profile(profile)
         except ValueError as exc:
             raise DeviceConfigError(str(exc)) from None
+        if mode not in ("auto", "stream", "poll"):
+            raise DeviceConfigError(f"mode must be 'auto', 'stream' or 'poll', got {mode!r}")
+        if mode == "poll" and self.profile.query is None:
+            raise DeviceConfigError(
+                f"profile {self.profile.name!r} has no query, so it cannot be polled: add "
+                f"`query:` to the profile (e.g. \"?\\r\") or use mode 'stream'")
+        self.mode = ("poll" if self.profile.query is not None else "stream") if mode == "auto" else mode
+        if not poll_rate_hz > 0:
+            raise DeviceConfigError(f"poll_rate_hz must be > 0 polls per second, got {poll_rate_hz}")
+        self.poll_rate_hz = float(poll_rate_hz)
         self.url = url
-        self.baudrate = int(baudrate)
+        self.baudrate = int(baudrate or self.profile.baudrate or 115200)
+        self.dtr = dtr
         self.reconnect = reconnect
         self.reconnect_give_up_s = reconnect_give_up_s
         self._chunk_timeout = read_chunk_timeout
@@ -186,18 +150,33 @@ class SerialLoadSource(LoadSource):
         self._events: collections.deque = collections.deque(maxlen=max_events)
         self._events_lock = threading.Lock()
         self.counters = ReaderCounters()
+        self._lines = LineReader(self.profile, self.counters)
+        self._round_trips: collections.deque = collections.deque(maxlen=1000)
+        self._no_reply_run = 0
+        self._last_sent: float | None = None
+        self._heard = False
         self._port: serial.SerialBase | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._failure: BaseException | None = None
         self._gave_up = threading.Event()
-        self._framer = LineFramer(self.profile.terminator, self.profile.max_line_length)
-        self._seen_good = False
-        self._bad_since_connect = 0
 
     # --- Device ---------------------------------------------------------------------------------
     def _open_port(self) -> serial.SerialBase:
-        return serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=self._chunk_timeout)
+        if self.dtr is None:
+            return serial.serial_for_url(self.url, baudrate=self.baudrate,
+                                         timeout=self._chunk_timeout)
+        port = serial.serial_for_url(self.url, baudrate=self.baudrate,
+                                     timeout=self._chunk_timeout, do_not_open=True)
+        port.dtr = self.dtr
+        try:
+            port.open()
+        except (serial.SerialException, OSError) as exc:
+            # ptys and some adapters refuse the modem-control ioctls: open without touching DTR
+            self._event("dtr-unsupported", f"{self.url}: cannot set DTR ({exc}); opened without")
+            return serial.serial_for_url(self.url, baudrate=self.baudrate,
+                                         timeout=self._chunk_timeout)
+        return port
 
     def _do_open(self) -> None:
         try:
@@ -209,6 +188,8 @@ class SerialLoadSource(LoadSource):
                 f"as socket://host:port"
             ) from exc
         self.counters = ReaderCounters()
+        self._lines = LineReader(self.profile, self.counters)
+        self._round_trips.clear()
         self._queue.reopen()
         self._stop.clear()
         self._gave_up.clear()
@@ -278,12 +259,33 @@ class SerialLoadSource(LoadSource):
             self._events.clear()
         return out
 
+    def round_trip_s(self) -> float | None:
+        """Poll mode: median query-to-reply time of the last 1000 polls (None before a reply).
+
+        A midpoint stamp is off by at most half of a round trip."""
+        trips = list(self._round_trips)
+        return statistics.median(trips) if trips else None
+
     def describe(self) -> dict[str, Any]:
+        rtt = self.round_trip_s()
+        if self.mode == "poll":
+            timing = ("poll: stamped at the midpoint of query and reply"
+                      + (f"; round trip {1e3 * rtt:.2f} ms, so within +/-{5e2 * rtt:.2f} ms"
+                         if rtt is not None else ""))
+        elif "device_time" in self.profile._regex.groupindex:
+            timing = "stream with device time: mapped onto the host clock by the daemon's clock fit"
+        else:
+            timing = (f"stream: stamped on receipt, late by the line's wire time "
+                      f"({1e3 * 10 / self.baudrate:.3f} ms per byte) plus OS and USB latency")
         return {
             "driver": type(self).__name__,
             "port": self.url,
             "baudrate": self.baudrate,
             "profile": self.profile.name,
+            "mode": self.mode,
+            "poll_rate_hz": self.poll_rate_hz if self.mode == "poll" else None,
+            "round_trip_s": rtt,
+            "timing": timing,
             "reconnect": self.reconnect,
             "counters": asdict(self.counters),
         }
@@ -294,31 +296,16 @@ class SerialLoadSource(LoadSource):
             self._events.append((time.monotonic() if host_time is None else host_time, kind, text))
 
     def _new_session(self) -> None:
-        self._framer.reset()
-        self._seen_good = False
-        self._bad_since_connect = 0
+        self._lines.new_session()
+        self._last_sent = None
+        self._heard = False  # any byte from the device since this connection opened
 
     def _run(self) -> None:
         try:
-            while not self._stop.is_set():
-                port = self._port
-                if port is None:
-                    if not self._reconnect_loop():
-                        return
-                    continue
-                try:
-                    data = port.read(1)
-                    if data:
-                        waiting = port.in_waiting
-                        if waiting:
-                            data += port.read(waiting)
-                except (serial.SerialException, OSError) as exc:
-                    if self._stop.is_set():
-                        return
-                    self._on_port_lost(exc)
-                    continue
-                if data:
-                    self._handle_bytes(data, time.monotonic())
+            if self.mode == "poll":
+                self._run_poll()
+            else:
+                self._run_stream()
         except BaseException as exc:  # noqa: BLE001 - any failure must reach read(), not vanish
             self._failure = exc
             self._event("failed", f"reader thread failed: {exc!r}")
@@ -326,10 +313,146 @@ class SerialLoadSource(LoadSource):
             self._gave_up.set()
             self._queue.close()
 
+    def _run_stream(self) -> None:
+        while not self._stop.is_set():
+            port = self._port
+            if port is None:
+                if not self._reconnect_loop():
+                    return
+                continue
+            try:
+                data = self._read_some(port)
+            except (serial.SerialException, OSError) as exc:
+                if self._stop.is_set():
+                    return
+                self._on_port_lost(exc)
+                continue
+            if data:
+                self._handle_bytes(data, time.monotonic())
+
+    def _read_some(self, port: serial.SerialBase) -> bytes:
+        """Block for one byte (up to the chunk timeout), then take all that is waiting."""
+        data = port.read(1)
+        if not data:
+            return data
+        self._heard = True
+        return data + self._read_waiting(port)
+
+    @staticmethod
+    def _read_waiting(port: serial.SerialBase, *, rounds: int = 64) -> bytes:
+        # socket:// reports only whether something waits (0 or 1), so ask again; a bounded number
+        # of times, so a device that never pauses is still stamped chunk by chunk
+        data = b""
+        for _ in range(rounds):
+            waiting = port.in_waiting
+            if not waiting:
+                break
+            data += port.read(waiting)
+        return data
+
+    def _run_poll(self) -> None:
+        period = 1.0 / self.poll_rate_hz
+        query = self.profile.query
+        assert query is not None
+        due = time.monotonic()
+        while not self._stop.is_set():
+            port = self._port
+            if port is None:
+                if not self._reconnect_loop():
+                    return
+                due = time.monotonic()
+                continue
+            if self._stop.wait(max(0.0, due - time.monotonic())):
+                return
+            try:
+                # what came unasked (a late reply, noise) is handled as a stream, not lost
+                waiting = self._read_waiting(port)
+                if waiting:
+                    self._heard = True
+                    self._handle_unsolicited(waiting, time.monotonic())
+                sent = self._last_sent = time.monotonic()
+                port.write(query)
+                self.counters.polls += 1
+                answered = self._await_reply(port, sent)
+            except (serial.SerialException, OSError) as exc:
+                if self._stop.is_set():
+                    return
+                self._on_port_lost(exc)
+                continue
+            # the next poll one period after this one, or now if the reply took longer; after an
+            # unanswered query, one more timeout of quiet first, so that a late reply is taken
+            # for what it is and not for the answer to the next query
+            due = max(due + period, time.monotonic())
+            if not answered and self._heard:  # (a device that never spoke sends no late reply)
+                due = max(due, time.monotonic() + self.profile.reply_timeout_s)
+
+    def _await_reply(self, port: serial.SerialBase, sent: float) -> bool:
+        """Read until the reply to the query sent at ``sent`` (a reading, overload or device error).
+
+        Bad lines (garbage, an over-long line) before it are delivered as events and the wait goes
+        on briefly, as the reply may follow them on the wire; if none follows, the bad line was
+        the reply. Nothing at all before the profile's timeout is a ``no-reply`` (returns False).
+        """
+        deadline = sent + self.profile.reply_timeout_s
+        replied = bad_seen = False
+        received = sent
+        while not self._stop.is_set():
+            data = self._read_some(port)
+            received = time.monotonic()
+            for outcome in self._lines.feed(data, received) if data else ():
+                if replied or outcome.kind in BAD_LINES:
+                    if not (replied or bad_seen):
+                        bad_seen = True  # something answered; give the real reply a moment
+                        # room for a few round trips and a 40-byte reply on the wire
+                        grace = max(3.0 * (self.round_trip_s() or 0.0), 0.02 + 400.0 / self.baudrate)
+                        deadline = min(deadline, received + grace)
+                    self._deliver(outcome, received)
+                    continue
+                self._round_trips.append(received - sent)
+                if outcome.sample is not None:
+                    outcome = dataclasses.replace(outcome, sample=dataclasses.replace(
+                        outcome.sample, host_time=self._poll_stamp(sent, received,
+                                                                   outcome.sample.raw)))
+                self._deliver(outcome, received)
+                replied = True
+                deadline = received  # later lines of this chunk are delivered, then we stop
+            if (replied or bad_seen) and self._no_reply_run:
+                self._event("no-reply", f"replies resumed after {self._no_reply_run} "
+                                        f"unanswered polls", received)
+                self._no_reply_run = 0
+            if received >= deadline:
+                break
+        if replied or bad_seen or self._stop.is_set():
+            return True
+        self.counters.no_reply += 1
+        self._no_reply_run += 1
+        if self._no_reply_run == 1 or self._no_reply_run % 100 == 0:
+            self._event("no-reply", f"no reply to {self.profile.query!r} within "
+                                    f"{self.profile.reply_timeout_s:g} s ({self._no_reply_run} in "
+                                    f"a row): check the cable, baud rate and the device's "
+                                    f"serial settings", received)
+        return False
+
+    def _poll_stamp(self, sent: float, received: float, reply: str) -> float:
+        """When the device measured: the midpoint of the window between the last byte of our
+        query reaching it and the first byte of its reply leaving it (8N1: 10 bits a byte).
+
+        The window is the round trip less both lines' wire time; where the nominal baud rate does
+        not hold (a socket, a USB device that ignores it) and the window comes out empty, it is
+        the plain midpoint of send and receipt. Either way the error is below half the round trip.
+        """
+        byte_s = 10.0 / self.baudrate
+        opens = sent + len(self.profile.query or b"") * byte_s
+        closes = received - (len(reply.encode(self.profile.encoding, "replace"))
+                             + len(self.profile.terminator)) * byte_s
+        if closes < opens:
+            return 0.5 * (sent + received)
+        return 0.5 * (opens + closes)
+
     def _on_port_lost(self, exc: BaseException) -> None:
         self.counters.disconnects += 1
         self._event("disconnected", f"{self.url}: {exc}")
-        tail = self._framer.pending
+        tail = self._lines.framer.pending
         if tail:
             self._event("partial", f"line cut by disconnect: {tail[:80]!r}")
             self.counters.partial += 1
@@ -369,53 +492,39 @@ class SerialLoadSource(LoadSource):
             return True
         return False
 
-    def _handle_bytes(self, data: bytes, host_time: float) -> None:
-        for raw, overlong in self._framer.feed(data):
-            self.counters.lines += 1
-            if overlong:
-                self.counters.overlong += 1
-                self._event(
-                    "overlong",
-                    f"line longer than {self.profile.max_line_length} bytes cut: {raw[:80]!r}",
-                    host_time,
-                )
-                continue
-            if not raw.strip():
-                self.counters.lines -= 1  # blank lines (CRLF split as CR, LF) are not lines
-                continue
-            self._handle_line(raw, host_time)
-
-    def _handle_line(self, raw: bytes, host_time: float) -> None:
-        try:
-            parsed = self.profile.parse_bytes(raw)
-        except LineParseError as exc:
-            if not self._seen_good:
-                kind = "partial" if self._bad_since_connect == 0 else "banner"
-                self._bad_since_connect += 1
+    def _handle_unsolicited(self, data: bytes, host_time: float) -> None:
+        """Poll mode, between polls. A reading now is a reply that came after we stopped waiting:
+        kept, stamped at the midpoint of the last query and now (``late-reply``). Before the first
+        query of a connection it is a leftover from before the open (``unsolicited``): its time
+        is unknown, so it is reported, not kept. Bad lines are events as ever."""
+        for outcome in self._lines.feed(data, host_time):
+            if outcome.sample is None:
+                self._deliver(outcome, host_time)
+            elif self._last_sent is None:
+                self.counters.unsolicited += 1
+                self.counters.samples -= 1
+                self._event("unsolicited", f"reading {outcome.sample.raw!r} came before the first "
+                                           f"query; not used", host_time)
             else:
-                kind = "garbage"
-            setattr(self.counters, kind, getattr(self.counters, kind) + 1)
-            self._event(kind, str(exc), host_time)
+                self.counters.late_replies += 1
+                self._event("late-reply", f"reply {outcome.sample.raw!r} came "
+                                          f"{host_time - self._last_sent:.3f} s after its query",
+                            host_time)
+                self._deliver(dataclasses.replace(outcome, sample=dataclasses.replace(
+                    outcome.sample, host_time=self._poll_stamp(
+                        self._last_sent, host_time, outcome.sample.raw))), host_time)
+
+    def _handle_bytes(self, data: bytes, host_time: float) -> None:
+        for outcome in self._lines.feed(data, host_time):
+            self._deliver(outcome, host_time)
+
+    def _deliver(self, outcome: LineOutcome, host_time: float) -> None:
+        if outcome.sample is None:
+            self._event(outcome.kind, outcome.text, host_time)
             return
-        text = parsed.raw
-        if parsed.kind is LineKind.OVERLOAD:
-            self.counters.overload += 1
-            self._event("overload", text, host_time)
-            return
-        if parsed.kind is LineKind.DEVICE_ERROR:
-            self.counters.device_errors += 1
-            self._event("device-error", text, host_time)
-            return
-        self._seen_good = True
-        sample = LoadSample(
-            host_time=host_time,
-            load_n=parsed.load_n,
-            position_mm=parsed.position_mm,
-            device_time=parsed.device_time,
-            raw=text,
-        )
-        self.counters.samples += 1
-        if not self._queue.put(sample):
+        if outcome.text:  # a reading with something to say (a unit change)
+            self._event("unit-change", outcome.text, host_time)
+        if not self._queue.put(outcome.sample):
             self.counters.dropped += 1
             if self.counters.dropped == 1 or self.counters.dropped % 1000 == 0:
                 self._event(

@@ -170,7 +170,8 @@ def test_reader_partial_banner_garbage_overlong_overload(pty_pair):
         (0.02, 1.0, 0.001), (0.04, -2500.0, 0.002)]
     assert before <= samples[0].host_time <= samples[1].host_time - 0.04 <= after
     assert (c.partial, c.banner, c.garbage, c.overlong, c.overload, c.samples) == (1, 1, 1, 1, 1, 2)
-    assert kinds == ["partial", "banner", "garbage", "overlong", "overload"]
+    # N then kN: a unit change is reported (and the reading kept, converted)
+    assert kinds == ["partial", "banner", "garbage", "overlong", "overload", "unit-change"]
     d = src.describe()
     assert (d["port"], d["profile"], d["counters"]["garbage"]) == (path, "strainwatch-sim", 1)
 

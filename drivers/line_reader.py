@@ -1,0 +1,184 @@
+"""Framing and reading lines from a byte stream: the part of a serial load reader with no thread
+and no port, so tests, fuzzers and tools can drive it directly.
+
+:class:`LineFramer` cuts bytes into lines (cutting over-long ones), :class:`LineReader` classifies
+each line with a :class:`~drivers.line_profiles.LineProfile` and counts it in
+:class:`ReaderCounters`. Only the profile's own ``LineParseError`` is absorbed.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterator
+
+from drivers.base import LoadSample
+from drivers.line_profiles import LineKind, LineParseError, LineProfile
+
+__all__ = ["BAD_LINES", "EVENT_KINDS", "LineFramer", "LineOutcome", "LineReader", "ReaderCounters"]
+
+#: Line outcomes that cannot be the reply to a poll.
+BAD_LINES = frozenset({"partial", "banner", "garbage", "overlong"})
+
+#: Event kinds reported by the reader.
+EVENT_KINDS = (
+    "partial", "banner", "garbage", "overlong", "overload", "device-error", "unit-change",
+    "no-reply", "unsolicited", "late-reply", "dtr-unsupported", "disconnected", "reconnected",
+    "queue-overflow", "failed",
+)
+
+
+class LineFramer:
+    """Cut a byte stream into lines at ``terminator``; a line longer than ``max_length`` is cut.
+
+    ``feed`` yields ``(line_bytes, overlong)``: an over-long line is yielded once, truncated to
+    ``max_length`` bytes with ``overlong=True``, and the rest of it up to the next terminator is
+    dropped, so the line after it is framed intact.
+    """
+
+    def __init__(self, terminator: bytes, max_length: int) -> None:
+        self.terminator = terminator
+        self.max_length = max_length
+        self._buf = bytearray()
+        self._discarding = False
+
+    def reset(self) -> None:
+        self._buf.clear()
+        self._discarding = False
+
+    @property
+    def pending(self) -> bytes:
+        return bytes(self._buf)
+
+    def feed(self, data: bytes) -> Iterator[tuple[bytes, bool]]:
+        self._buf += data
+        term = self.terminator
+        while True:
+            idx = self._buf.find(term)
+            if idx < 0:
+                if not self._discarding and len(self._buf) > self.max_length:
+                    head = bytes(self._buf[: self.max_length])
+                    self._discarding = True
+                    yield head, True
+                if self._discarding:
+                    # keep a possible start of the terminator so it is still found next time
+                    keep = len(term) - 1
+                    del self._buf[: max(0, len(self._buf) - keep)]
+                return
+            line = bytes(self._buf[:idx])
+            del self._buf[: idx + len(term)]
+            if self._discarding:
+                self._discarding = False
+                continue
+            if len(line) > self.max_length:
+                yield line[: self.max_length], True
+                continue
+            yield line, False
+
+
+@dataclass
+class ReaderCounters:
+    """What the reader has seen since open (over all reconnects)."""
+
+    lines: int = 0        # framed lines, good or bad
+    samples: int = 0      # good readings queued
+    partial: int = 0      # first unreadable line after a (re)connect: the port opened mid-line
+    banner: int = 0       # further unreadable lines before the first good line after connect
+    garbage: int = 0      # unreadable lines after a good line
+    overlong: int = 0     # lines cut at max_line_length
+    overload: int = 0     # overload lines from the device
+    device_errors: int = 0
+    unit_changes: int = 0  # readings whose unit differs from the reading before (still kept)
+    polls: int = 0        # poll mode: queries sent
+    no_reply: int = 0     # poll mode: queries not answered within the profile's reply_timeout_s
+    unsolicited: int = 0  # poll mode: readings before the first query of a connection (not kept)
+    late_replies: int = 0  # poll mode: replies after the wait for them ended (kept)
+    disconnects: int = 0
+    reconnects: int = 0
+    dropped: int = 0      # samples dropped because nobody read the full queue
+
+
+@dataclass(frozen=True)
+class LineOutcome:
+    """What one framed line was: an event kind from EVENT_KINDS, or ``"reading"`` with a sample."""
+
+    kind: str
+    sample: LoadSample | None = None
+    text: str = ""
+
+
+class LineReader:
+    """Frame bytes into lines and classify each line with a profile; no thread, no port.
+
+    ``feed(data, host_time)`` returns one :class:`LineOutcome` per framed line and counts it in
+    ``counters``; unreadable lines are ``partial`` (the first after ``new_session``, i.e. the port
+    opened mid-line), ``banner`` (more before the first good line) or ``garbage`` (after one).
+    Only the profile's own ``LineParseError`` is absorbed: any other exception is a bug and
+    propagates.
+    """
+
+    def __init__(self, profile: LineProfile, counters: ReaderCounters | None = None) -> None:
+        self.profile = profile
+        self.counters = counters if counters is not None else ReaderCounters()
+        self.framer = LineFramer(profile.terminator, profile.max_line_length)
+        self._seen_good = False
+        self._bad_since_connect = 0
+        self._unit: str | None = None
+        self.discard_next = profile.discard_first_line
+
+    def new_session(self) -> None:
+        """A (re)connect: drop the partial line in progress; the next bad lines are boot noise."""
+        self.framer.reset()
+        self.discard_next = self.profile.discard_first_line
+        self._seen_good = False
+        self._bad_since_connect = 0
+
+    def feed(self, data: bytes, host_time: float) -> list[LineOutcome]:
+        out: list[LineOutcome] = []
+        for raw, overlong in self.framer.feed(data):
+            if overlong:
+                self.counters.lines += 1
+                self.counters.overlong += 1
+                out.append(LineOutcome("overlong", text=(
+                    f"line longer than {self.profile.max_line_length} bytes cut: {raw[:80]!r}")))
+                continue
+            if not raw.strip():
+                continue  # blank lines (CRLF split as CR, LF) are not lines
+            self.counters.lines += 1
+            out.append(self._classify(raw, host_time))
+        return out
+
+    def _classify(self, raw: bytes, host_time: float) -> LineOutcome:
+        c = self.counters
+        if self.discard_next:
+            # the profile's lines still parse when cut: the first after connect cannot be trusted
+            self.discard_next = False
+            self._bad_since_connect += 1
+            c.partial += 1
+            return LineOutcome("partial", text=f"first line after connect {raw[:80]!r} not used: "
+                                               f"it may be the tail of a line cut by the open")
+        try:
+            parsed = self.profile.parse_bytes(raw)
+        except LineParseError as exc:
+            if not self._seen_good:
+                kind = "partial" if self._bad_since_connect == 0 else "banner"
+                self._bad_since_connect += 1
+            else:
+                kind = "garbage"
+            setattr(c, kind, getattr(c, kind) + 1)
+            return LineOutcome(kind, text=str(exc))
+        if parsed.kind is LineKind.OVERLOAD:
+            c.overload += 1
+            return LineOutcome("overload", text=parsed.raw)
+        if parsed.kind is LineKind.DEVICE_ERROR:
+            c.device_errors += 1
+            return LineOutcome("device-error", text=parsed.raw)
+        self._seen_good = True
+        c.samples += 1
+        sample = LoadSample(host_time=host_time, load_n=parsed.load_n,
+                            position_mm=parsed.position_mm, device_time=parsed.device_time,
+                            raw=parsed.raw)
+        unit, self._unit = self._unit, parsed.unit
+        if unit is not None and parsed.unit is not None and unit.lower() != parsed.unit.lower():
+            c.unit_changes += 1
+            return LineOutcome("reading", sample, f"unit changed from {unit} to {parsed.unit} "
+                                                  f"at {parsed.raw!r} (converted to N)")
+        return LineOutcome("reading", sample)

@@ -1,0 +1,176 @@
+"""`strainwatch import-utm`: a synthetic UTM export made from a real recorded run, shifted by a
+known offset, is aligned back onto the run and written beside it."""
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from daemon.mcap_log import read_messages
+from daemon.utm_import import (
+    UTM_EXPORT_TOPIC, AlignMethod, align_by_event, align_by_load, align_by_strain,
+    read_run_signals, read_utm_export,
+)
+
+PERIOD_S = 0.1  # the export's sample period: the controller logs at 10 Hz
+
+
+def _strainwatch(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "daemon.cli", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def recorded_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("demo")
+    r = _strainwatch("demo", "--headless", "--frames", "40", "--out", str(out),
+                     "--socket", str(out / "ctl.sock"), timeout=180)
+    run = out / "run.mcap"
+    # what this test needs is a recorded run with load; a demo that ended with a complaint (on an
+    # overloaded machine) still wrote one, and the demo itself is tested elsewhere
+    assert run.exists(), f"the demo wrote no run.mcap (exit {r.returncode}): {r.stderr[-2000:]}"
+    assert len(read_run_signals(run).load_t) >= 50, r.stdout[-1000:] + r.stderr[-1000:]
+    return run
+
+
+def _make_export(path: Path, run, *, export_zero_at: float, style: str = "bluehill",
+                 seed: int = 0) -> int:
+    """What the controller would have exported: its load cell sampled at 10 Hz on its own clock,
+    which started at host time ``export_zero_at``; 0.5 N of noise, kN with 5 decimals."""
+    rng = np.random.default_rng(seed)
+    first = int(np.ceil((run.load_t[0] - export_zero_at) / PERIOD_S))
+    last = int(np.floor((run.load_t[-1] - export_zero_at) / PERIOD_S))
+    t = np.arange(first, last + 1) * PERIOD_S
+    load = np.interp(t + export_zero_at, run.load_t, run.load_n) + rng.normal(0, 0.5, len(t))
+    ext = 0.02 * t
+    if style == "bluehill":
+        lines = ['"Results Table 1"', '"Specimen label","A-1"', "",
+                 '"Time (s)","Extension (mm)","Load (kN)"', '"(s)","(mm)","(kN)"']
+        lines += [f'"{a:.3f}","{b:.5f}","{c / 1e3:.5f}"' for a, b, c in zip(t, ext, load)]
+    else:  # a German controller: semicolons, decimal commas, "in unit" headers
+        lines = ["Prüfprotokoll;Probe 7", "", "Zeit in s;Standardweg in mm;Standardkraft in N"]
+        lines += [f"{a:.3f};{b:.5f};{c:.2f}".replace(".", ",") for a, b, c in zip(t, ext, load)]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return len(t)
+
+
+def test_cli_recovers_a_known_offset_and_writes_beside_the_run(recorded_run, tmp_path):
+    run = read_run_signals(recorded_run)
+    # the controller's clock started 1.234 s before strainwatch received its first load sample
+    true_offset = run.load_t[0] - 1.234
+    csv_path = tmp_path / "export.csv"
+    rows = _make_export(csv_path, run, export_zero_at=true_offset)
+    before = hashlib.sha256(recorded_run.read_bytes()).hexdigest()
+    r = _strainwatch("import-utm", str(csv_path), "--into", str(recorded_run))
+    assert r.returncode == 0, r.stderr
+    out = recorded_run.with_name("run.utm.mcap")
+    assert hashlib.sha256(recorded_run.read_bytes()).hexdigest() == before  # original untouched
+    assert f"wrote {out}" in r.stdout and "by load" in r.stdout
+    found = float(r.stdout.split("offset found: ")[1].split(" s")[0])
+    error = found - true_offset
+    print(f"\nimport-utm by load: offset error {1e3 * error:+.2f} ms "
+          f"(target: within one sample period, {1e3 * PERIOD_S:.0f} ms)")
+    assert abs(error) < PERIOD_S
+    msgs = list(read_messages(out))
+    export_rows = [(t, m) for topic, t, m in msgs if topic == UTM_EXPORT_TOPIC]
+    assert len(export_rows) == rows
+    with open(recorded_run, "rb") as f:
+        clock = {m.name: m.metadata for m in make_reader(f).iter_metadata()}["strainwatch.clock"]
+    offset_unix = float(clock["monotonic_to_unix_offset_s"])
+    for log_time, m in export_rows[:: max(1, rows // 10)]:
+        assert m["host_time"] == pytest.approx(m["export_time"] + found, abs=1e-4)
+        assert log_time == pytest.approx((m["host_time"] + offset_unix) * 1e9, abs=1e3)
+        recorded = np.interp(m["host_time"], run.load_t, run.load_n)
+        assert m["load_n"] == pytest.approx(recorded, abs=5.0)  # noise 0.5 N, ramp x error
+    events = [m for topic, _, m in msgs if topic == "/events"]
+    assert [e["kind"] for e in events] == ["utm-import"]
+    with open(out, "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert meta["strainwatch.utm_import"]["method"] == "load"
+    assert meta["strainwatch.clock"]["monotonic_to_unix_offset_s"] == clock["monotonic_to_unix_offset_s"]
+    # a second import does not replace the first unless asked
+    again = _strainwatch("import-utm", str(csv_path), "--into", str(recorded_run))
+    assert again.returncode == 2 and "--force" in again.stderr
+
+
+@pytest.mark.parametrize("lead_s, style", [(0.0, "bluehill"), (7.5, "german"), (-0.8, "bluehill")])
+def test_load_alignment_within_one_sample_and_strain_covers_the_truth(recorded_run, tmp_path, lead_s, style):
+    run = read_run_signals(recorded_run)
+    true_offset = run.load_t[0] - lead_s
+    csv_path = tmp_path / "export.csv"
+    _make_export(csv_path, run, export_zero_at=true_offset, style=style, seed=int(abs(10 * lead_s)))
+    export = read_utm_export(csv_path)
+    assert export.sample_period_s == pytest.approx(PERIOD_S)
+    by_load = align_by_load(export, run.load_t, run.load_n)
+    print(f"\nlead {lead_s:+.1f} s ({style}): offset error by load "
+          f"{1e3 * (by_load.offset_s - true_offset):+.2f} ms (+/-{1e3 * by_load.uncertainty_s:.1f})"
+          f" (target < {1e3 * PERIOD_S:.0f} ms)")
+    assert by_load.method is AlignMethod.LOAD and by_load.residual < 2.0
+    assert abs(by_load.offset_s - true_offset) < PERIOD_S
+    assert not by_load.is_ambiguous(PERIOD_S)
+    if len(run.strain_t) < 10:
+        pytest.skip(f"the demo analysed only {len(run.strain_t)} frames (a busy machine makes it "
+                    f"skip frames): too few extensometer strains to test alignment by strain")
+    by_strain = align_by_strain(export, run.strain_t, run.strain)
+    print(f"by strain {1e3 * (by_strain.offset_s - true_offset):+.2f} ms "
+          f"(+/-{1e3 * by_strain.uncertainty_s:.1f})")
+    # strain vs load is shape only: on a straight stretch of a test it is ambiguous, and says so
+    # with an uncertainty that covers the true offset; where it is not, it is within one sample
+    if by_strain.is_ambiguous(PERIOD_S):
+        assert abs(by_strain.offset_s - true_offset) <= by_strain.uncertainty_s + PERIOD_S
+    else:
+        assert abs(by_strain.offset_s - true_offset) < PERIOD_S
+    assert by_strain.residual < 0.1  # relative misfit of the two as one rising curve
+
+
+def test_strain_alignment_where_the_curves_bend():
+    """A test with a hold at the start and yield: load and strain share both kinks."""
+    from daemon.utm_import import UtmExport
+
+    def strain_at(t):
+        return np.where(t < 2.0, 0.0, 1e-3 * (t - 2.0))
+
+    def load_at(t):
+        e = strain_at(t)
+        return 2.0e6 * np.minimum(e, 4e-3) + 1.5e5 * np.maximum(e - 4e-3, 0.0)
+
+    run_t = 1000.0 + np.arange(0.0, 10.0, 0.1) + 0.013  # the camera's frames, 10 fps
+    true_offset = 1000.0 - 0.737  # the controller started 0.737 s before the run
+    te = np.arange(0.0, 12.0, PERIOD_S)
+    rng = np.random.default_rng(1)
+    export = UtmExport(te, load_at(te + true_offset - 1000.0) + rng.normal(0, 2.0, len(te)),
+                       None, None, {"time": "Time (s)", "load": "Load (N)"}, "synthetic")
+    strain = strain_at(run_t - 1000.0) + rng.normal(0, 2e-6, len(run_t))
+    a = align_by_strain(export, run_t, strain)
+    print(f"\nstrain alignment with a hold and yield: offset error "
+          f"{1e3 * (a.offset_s - true_offset):+.2f} ms (+/-{1e3 * a.uncertainty_s:.1f} ms)")
+    assert abs(a.offset_s - true_offset) < PERIOD_S
+    assert not a.is_ambiguous(PERIOD_S)
+
+
+def test_export_reading_units_and_errors(tmp_path):
+    p = tmp_path / "e.csv"
+    p.write_text("Time [min],Force [lbf],Strain (%)\n0,0,0\n0.5,10,0.1\n1.0,20,0.2\n")
+    e = read_utm_export(p)
+    np.testing.assert_allclose(e.time_s, [0, 30, 60])
+    np.testing.assert_allclose(e.load_n, [0, 44.482216152605, 88.96443230521])
+    np.testing.assert_allclose(e.strain, [0, 0.001, 0.002])
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b\n1,2\n")
+    with pytest.raises(ValueError, match=r"bad.csv: no header row naming a time and a load"):
+        read_utm_export(bad)
+    odd = tmp_path / "odd.csv"
+    odd.write_text("Time (s),Load (stone)\n0,1\n1,2\n2,3\n")
+    with pytest.raises(ValueError, match=r"unknown load unit 'stone'.*--load-unit"):
+        read_utm_export(odd)
+    assert read_utm_export(odd, load_unit="kN").load_n[-1] == 3000.0
+
+
+def test_event_alignment_is_the_difference_of_the_two_times():
+    a = align_by_event(12.5, 1000.0, "mark 'grips closed'")
+    assert (a.method, a.offset_s) == (AlignMethod.EVENT, 987.5)
