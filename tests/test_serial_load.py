@@ -229,9 +229,14 @@ def test_unplug_replug_through_stable_symlink(tmp_path: Path, pty_pair):
     assert (src.counters.disconnects, src.counters.reconnects) == (1, 1)
 
 
-def test_reconnect_gives_up_with_the_cause(pty_pair):
+def test_reconnect_gives_up_with_the_cause(pty_pair, tmp_path):
     master, path, fds = pty_pair
-    with SerialLoadSource(path, reconnect=True, reconnect_give_up_s=0.3) as src:
+    # Through a stable link, as /dev/serial/by-id is: the freed pty number may be reused by
+    # another process at once, but the link is gone for good.
+    link = tmp_path / "usb-loadcell"
+    link.symlink_to(path)
+    with SerialLoadSource(str(link), reconnect=True, reconnect_give_up_s=0.3) as src:
+        link.unlink()
         os.close(fds.pop("master"))
         os.close(fds.pop("slave"))
         with pytest.raises(DeviceDisconnected, match="did not come back within 0.3 s"):
