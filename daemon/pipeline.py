@@ -538,6 +538,11 @@ def summary_text(s: RunSummary, extra: dict[str, Any] | None = None) -> str:
              f"frames: {s.frames_captured} captured, {s.frames_recorded} recorded, "
              f"{s.frames_analysed} analysed ({s.frames_skipped_by_analysis} skipped by the analysis)",
              f"load samples: {s.load_samples}"]
+    if s.frames_not_recorded_while_stopped:
+        lines.append(f"frames not recorded while recording was stopped (ctl stop): "
+                     f"{s.frames_not_recorded_while_stopped}")
+    if s.restarts:
+        lines.append(f"device reconnections: {s.restarts} (the gaps are events in the log)")
     if any(s.dropped.values()):
         lines.append(f"DROPPED: {s.dropped}")
     if s.last_strain is not None:
