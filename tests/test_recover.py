@@ -105,6 +105,7 @@ def test_kill_9_at_random_moments_loses_at_most_the_last_flush_interval(tmp_path
         killed_at[path] = time.monotonic()
         p.send_signal(signal.SIGKILL)
         p.wait()
+    losses = []
     for p, path, delay in trials:
         with open(path, "rb") as f:  # the seeking reader refuses a file without summary
             with pytest.raises(Exception):
@@ -115,8 +116,11 @@ def test_kill_9_at_random_moments_loses_at_most_the_last_flush_interval(tmp_path
         else:  # killed before the first sync: only that first second is lost
             last_s = started[path]
         lost_s = killed_at[path] - last_s
+        losses.append(lost_s)
         # the last fsynced chunk is at most 1 s (+ one writer step and scheduling) before the kill
         assert lost_s <= 1.3, (path.name, delay, lost_s, report.stopped_at)
+    print(f"kill -9 x{len(losses)}: log time lost median {np.median(losses):.3f} s, "
+          f"max {max(losses):.3f} s (flush interval 1 s)")
 
 
 def test_disk_full_stops_recording_cleanly_and_keeps_the_file_valid(tmp_path):
