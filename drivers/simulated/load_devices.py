@@ -32,15 +32,13 @@ import json
 import os
 import random
 import select
-import subprocess
 import sys
 import time
-import tty
 from typing import Any
 
-from drivers.base import DeviceConfigError, DeviceDisconnected, DeviceError, EndOfStream, LoadSource
+from drivers.base import DeviceConfigError
 from drivers.line_profiles import LineProfile, get_profile
-from drivers.serial_load import SerialLoadSource
+from drivers.simulated.pty_source import PtySimulatedSource
 from drivers.simulated.utm import _sleep_until, _Wire
 
 __all__ = ["DEVICES", "DeviceTwin", "SimulatedLoadDevice", "main"]
@@ -322,7 +320,7 @@ KNOBS: dict[str, tuple[str, type]] = {
 _FLAGS = {"partial_first_line": "--partial-first-line", "banner": "--banner"}
 
 
-class SimulatedLoadDevice(LoadSource):
+class SimulatedLoadDevice(PtySimulatedSource):
     """A simulated load device on a real pseudo-terminal, read with pyserial and its profile.
 
     Parameters
@@ -347,7 +345,6 @@ class SimulatedLoadDevice(LoadSource):
     def __init__(self, device: str, *, t0: float | None = None, baudrate: int | None = None,
                  poll_rate_hz: float = 20.0, unplug_after_s: float | None = None,
                  start_timeout_s: float = 20.0, queue_size: int = 10000, **knobs: Any) -> None:
-        super().__init__()
         if device not in DEVICES:
             raise DeviceConfigError(f"unknown simulated load device {device!r}: use one of "
                                     f"{sorted(DEVICES)}")
@@ -355,30 +352,18 @@ class SimulatedLoadDevice(LoadSource):
         if unknown:
             raise DeviceConfigError(f"unknown fault knobs {sorted(unknown)} for sim://{device}: "
                                     f"allowed are {sorted(set(KNOBS) | set(_FLAGS))}")
+        twin = DEVICES[device]
+        super().__init__(baudrate=int(baudrate or twin.default_baud), profile=twin_profile(device),
+                         queue_size=queue_size, start_timeout_s=start_timeout_s,
+                         reader_options={"poll_rate_hz": float(poll_rate_hz)})
+        self.name = f"simulated {device}"
         self.device = device
-        self.twin = DEVICES[device]
-        self.profile = twin_profile(device)
+        self.twin = twin
         self.t0 = time.monotonic() if t0 is None else float(t0)
-        self.baudrate = int(baudrate or self.twin.default_baud)
         self.poll_rate_hz = float(poll_rate_hz)
         self.knobs = dict(knobs)
         self.ramp = float(knobs.get("ramp", 10.0))
         self._unplug_after_s = unplug_after_s
-        self.start_timeout_s = start_timeout_s
-        self.queue_size = queue_size
-        self.pty_path: str | None = None
-        self._proc: subprocess.Popen | None = None
-        self._reader: SerialLoadSource | None = None
-        self._report: dict[str, Any] | None = None
-        self._stderr = ""
-
-    @property
-    def pid(self) -> int | None:
-        return None if self._proc is None else self._proc.pid
-
-    @property
-    def counters(self):
-        return None if self._reader is None else self._reader.counters
 
     def _command(self, master: int) -> list[str]:
         cmd = [sys.executable, "-m", "drivers.simulated.load_devices", "--device", self.device,
@@ -396,128 +381,8 @@ class SimulatedLoadDevice(LoadSource):
             self._unplug_after_s = None
         return cmd
 
-    def _do_open(self) -> None:
-        master, slave = os.openpty()
-        try:
-            tty.setraw(slave)
-            tty.setraw(master)  # no echo of the queries back to the reader
-            self.pty_path = os.ttyname(slave)
-            self._reader = SerialLoadSource(self.pty_path, baudrate=self.baudrate,
-                                            profile=self.profile, poll_rate_hz=self.poll_rate_hz,
-                                            queue_size=self.queue_size, reconnect=False)
-            self._reader.open()
-            self._report = None
-            self._proc = subprocess.Popen(self._command(master), pass_fds=(master,),
-                                          stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                          stdin=subprocess.DEVNULL)
-        except BaseException:
-            if self._reader is not None:
-                self._reader.close()
-            os.close(master)
-            os.close(slave)
-            raise
-        os.close(master)
-        os.close(slave)
-        self._wait_ready()
-
-    def _wait_ready(self) -> None:
-        proc = self._proc
-        deadline = time.monotonic() + self.start_timeout_s
-        line = b""
-        while time.monotonic() < deadline:
-            ready, _, _ = select.select([proc.stdout], [], [], 0.1)
-            if ready:
-                line = proc.stdout.readline()
-                break
-            if proc.poll() is not None:
-                break
-        if line.strip() == b"ready":
-            return
-        self._reader.close()
-        self._stop_process()
-        tail = " | ".join(self._stderr.strip().splitlines()[-3:])
-        raise DeviceError(f"simulated {self.device} did not start within "
-                          f"{self.start_timeout_s:g} s (exit code {proc.returncode})"
-                          f"{': ' + tail if tail else ''}")
-
-    def _do_close(self) -> None:
-        if self._reader is not None:
-            self._reader.close()
-        self._stop_process()
-
-    def _stop_process(self) -> None:
-        proc = self._proc
-        if proc is None:
-            return
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=2.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=2.0)
-        self._collect_output()
-
-    def _collect_output(self) -> None:
-        proc = self._proc
-        if proc is None or proc.returncode is None:
-            return
-        try:
-            out, err = proc.communicate(timeout=2.0)
-        except (ValueError, subprocess.TimeoutExpired):  # already collected
-            out, err = b"", b""
-        text = out.decode(errors="replace").strip()
-        if self._report is None and text:
-            try:
-                self._report = json.loads(text.splitlines()[-1])
-            except json.JSONDecodeError:
-                pass
-        self._stderr += err.decode(errors="replace")
-
-    def simulator_report(self) -> dict[str, Any] | None:
-        """What the twin says it sent, once it has exited."""
-        return self._report
-
-    def read(self, timeout: float = 1.0):
-        """The next sample, None on timeout; EndOfStream when a twin with a duration is done."""
-        if self._reader is None or not self.is_open:
-            raise DeviceDisconnected(f"simulated {self.device} is not open: call open() first")
-        try:
-            return self._reader.read(timeout)
-        except DeviceDisconnected as exc:
-            proc = self._proc
-            try:
-                code = proc.wait(timeout=2.0)
-            except subprocess.TimeoutExpired:
-                code = None
-            self._collect_output()
-            if code == 0 and self._report and self._report.get("end") == "finished":
-                raise EndOfStream(f"simulated {self.device} finished") from None
-            raise DeviceDisconnected(f"simulated {self.device} on {self.pty_path} went away "
-                                     f"(exit code {code}): {exc}") from exc
-
-    def events(self) -> list[tuple[float, str, str]]:
-        """Reader events; the hang-up of a twin that finished its run is ``end-of-test``."""
-        if self._reader is None:
-            return []
-        events = self._reader.events()
-        if any(kind == "disconnected" for _, kind, _ in events) and self._proc is not None:
-            try:
-                code = self._proc.wait(timeout=1.0)
-            except subprocess.TimeoutExpired:
-                code = None
-            if code == 0:
-                events = [(t, "end-of-test" if kind == "disconnected" else kind, text)
-                          for t, kind, text in events]
-        return events
-
-    def round_trip_s(self) -> float | None:
-        return None if self._reader is None else self._reader.round_trip_s()
-
     def describe(self) -> dict[str, Any]:
-        return {"driver": type(self).__name__, "device": self.device, "pty": self.pty_path,
-                "pid": self.pid, "baudrate": self.baudrate, "knobs": self.knobs,
-                "reader": None if self._reader is None else self._reader.describe()}
+        return {**self._describe_base(), "device": self.device, "knobs": self.knobs}
 
 
 if __name__ == "__main__":

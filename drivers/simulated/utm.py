@@ -24,17 +24,12 @@ import argparse
 import json
 import os
 import random
-import select
-import subprocess
 import sys
 import time
-import tty
 from typing import Any
 
-from drivers.base import (
-    DeviceConfigError, DeviceDisconnected, DeviceError, EndOfStream, LoadSample, LoadSource,
-)
-from drivers.serial_load import SerialLoadSource
+from drivers.base import DeviceConfigError
+from drivers.simulated.pty_source import PtySimulatedSource
 
 __all__ = ["SimulatedUTM", "format_line", "main"]
 
@@ -218,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     return 3 if report["end"] == "unplugged" else 0
 
 
-class SimulatedUTM(LoadSource):
+class SimulatedUTM(PtySimulatedSource):
     """A simulated UTM on a real pseudo-terminal, read with pyserial.
 
     Parameters
@@ -252,6 +247,9 @@ class SimulatedUTM(LoadSource):
         the rig's clock a lead longer than the start-up for the stream to begin at t = 0.
     """
 
+    name = "simulated UTM"
+    finished_end = "test-finished"
+
     def __init__(
         self,
         model: Any,
@@ -269,217 +267,60 @@ class SimulatedUTM(LoadSource):
         overload_n: float | None = None,
         unplug_after_s: float | None = None,
     ) -> None:
-        super().__init__()
         if rate_hz <= 0:
             raise DeviceConfigError(f"rate_hz must be > 0 lines per second, got {rate_hz}")
         if baudrate <= 0:
             raise DeviceConfigError(f"baudrate must be > 0, got {baudrate}")
         if not 0.0 <= garbage_rate <= 1.0:
             raise DeviceConfigError(f"garbage_rate is a probability in [0, 1], got {garbage_rate}")
+        super().__init__(baudrate=baudrate, profile="strainwatch-sim", queue_size=queue_size,
+                         start_timeout_s=start_timeout_s, wait_ready=wait_ready)
         self.model = model
         self.clock = clock
         self.rate_hz = float(rate_hz)
-        self.baudrate = int(baudrate)
         self.garbage_rate = float(garbage_rate)
         self.partial_first_line = partial_first_line
         self.banner = banner
         self.seed = int(seed)
-        self.queue_size = queue_size
-        self.start_timeout_s = float(start_timeout_s)
-        self.wait_ready = wait_ready
         self.overload_n = None if overload_n is None else float(overload_n)
         #: fault knob, one-shot: the first simulator vanishes after this many seconds; reopening
         #: (what a supervisor does after an unplug) starts a new one that stays — the re-plug.
         self._unplug_after_s = unplug_after_s
-        self.pty_path: str | None = None
-        self._proc: subprocess.Popen | None = None
-        self._reader: SerialLoadSource | None = None
-        self._report: dict[str, Any] | None = None
-        self._stderr = ""
 
-    @property
-    def pid(self) -> int | None:
-        return None if self._proc is None else self._proc.pid
-
-    def _do_open(self) -> None:
-        master, slave = os.openpty()
-        try:
-            tty.setraw(slave)
-            self.pty_path = os.ttyname(slave)
-            # the reader listens before the simulator starts, so no byte is missed
-            self._reader = SerialLoadSource(
-                self.pty_path, baudrate=self.baudrate, profile="strainwatch-sim",
-                queue_size=self.queue_size, reconnect=False,
-            )
-            self._reader.open()
-            cmd = [
-                sys.executable, "-m", "drivers.simulated.utm",
-                "--fd", str(master),
-                "--model-json", json.dumps(self.model.to_dict()),
-                "--t0", repr(float(self.clock.t0)),
-                "--speed", repr(float(self.clock.speed)),
-                "--rate", repr(self.rate_hz),
-                "--baud", str(self.baudrate),
-                "--garbage-rate", repr(self.garbage_rate),
-                "--seed", str(self.seed),
-                "--parent-pid", str(os.getpid()),
-            ]
-            if self.banner:
-                cmd.append("--banner")
-            if self.overload_n is not None:
-                cmd += ["--overload-n", repr(self.overload_n)]
-            if self.partial_first_line:
-                cmd.append("--partial-first-line")
-            if self._unplug_after_s is not None:
-                cmd += ["--unplug-after", repr(float(self._unplug_after_s))]
-                self._unplug_after_s = None
-            self._report = None
-            self._proc = subprocess.Popen(
-                cmd, pass_fds=(master,), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                stdin=subprocess.DEVNULL,
-            )
-        except BaseException:
-            if self._reader is not None:
-                self._reader.close()
-            os.close(master)
-            os.close(slave)
-            raise
-        # only the simulator holds the master now: when it exits, the port hangs up
-        os.close(master)
-        os.close(slave)
-        if self.wait_ready:
-            self._wait_ready()
-
-    def _wait_ready(self) -> None:
-        """Block until the simulator has started (its imports take about a second)."""
-        proc = self._proc
-        deadline = time.monotonic() + self.start_timeout_s
-        line = b""
-        while time.monotonic() < deadline:
-            ready, _, _ = select.select([proc.stdout], [], [], 0.1)
-            if ready:
-                line = proc.stdout.readline()
-                break
-            if proc.poll() is not None:
-                break
-        if line.strip() == b"ready":
-            return
-        self._reader.close()
-        self._stop_process()
-        tail = " | ".join(self._stderr.strip().splitlines()[-3:])
-        raise DeviceError(
-            f"the simulated UTM process did not start within {self.start_timeout_s:g} s "
-            f"(exit code {proc.returncode}){': ' + tail if tail else ''}"
-        )
-
-    def _do_close(self) -> None:
-        if self._reader is not None:
-            self._reader.close()
-        self._stop_process()
-
-    def _stop_process(self) -> None:
-        proc = self._proc
-        if proc is None:
-            return
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=2.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=2.0)
-        self._collect_output()
-
-    def _collect_output(self) -> tuple[str, str]:
-        proc = self._proc
-        if proc is None or proc.returncode is None:
-            return "", ""
-        try:
-            out, err = proc.communicate(timeout=2.0)
-        except (ValueError, subprocess.TimeoutExpired):  # already collected
-            out, err = b"", b""
-        out_text, err_text = out.decode(errors="replace"), err.decode(errors="replace")
-        if self._report is None and out_text.strip():
-            try:
-                self._report = json.loads(out_text.strip().splitlines()[-1])
-            except json.JSONDecodeError:
-                pass
-        self._stderr += err_text
-        return out_text, err_text
-
-    def simulator_report(self) -> dict[str, Any] | None:
-        """What the simulator says it sent (lines, garbage, partial, banner, dropped), once it exited."""
-        return self._report
-
-    def read(self, timeout: float = 1.0) -> LoadSample | None:
-        """The next sample, None on timeout.
-
-        Raises
-        ------
-        EndOfStream
-            The simulated test ended and every line was read.
-        DeviceDisconnected
-            The simulator process died (its exit code and last error lines are in the message).
-        """
-        if self._reader is None or not self.is_open:
-            raise DeviceDisconnected("simulated UTM is not open: call open() first")
-        try:
-            return self._reader.read(timeout)
-        except DeviceDisconnected as exc:
-            proc = self._proc
-            try:
-                code = proc.wait(timeout=2.0)
-            except subprocess.TimeoutExpired:
-                code = None
-            self._collect_output()
-            if code == 0 and self._report and self._report.get("end") == "test-finished":
-                raise EndOfStream(
-                    f"simulated test finished at t={self._report.get('last_t')} s"
-                ) from None
-            if code is None:
-                raise DeviceDisconnected(
-                    f"reading the simulated UTM on {self.pty_path} stopped while its process "
-                    f"{proc.pid} still runs: {exc}"
-                ) from exc
-            tail = " | ".join(self._stderr.strip().splitlines()[-3:])
-            raise DeviceDisconnected(
-                f"simulated UTM process {proc.pid} on {self.pty_path} exited with code {code}"
-                f"{': ' + tail if tail else ''}"
-            ) from exc
-
-    def events(self) -> list[tuple[float, str, str]]:
-        """Reader events; the hang-up after a normally finished test is ``end-of-test``."""
-        if self._reader is None:
-            return []
-        events = self._reader.events()
-        if any(kind == "disconnected" for _, kind, _ in events) and self._proc is not None:
-            try:
-                code = self._proc.wait(timeout=1.0)
-            except subprocess.TimeoutExpired:
-                code = None
-            if code == 0:
-                events = [(t, "end-of-test" if kind == "disconnected" else kind, text)
-                          for t, kind, text in events]
-        return events
-
-    @property
-    def counters(self):
-        return None if self._reader is None else self._reader.counters
+    def _command(self, master: int) -> list[str]:
+        cmd = [
+            sys.executable, "-m", "drivers.simulated.utm",
+            "--fd", str(master),
+            "--model-json", json.dumps(self.model.to_dict()),
+            "--t0", repr(float(self.clock.t0)),
+            "--speed", repr(float(self.clock.speed)),
+            "--rate", repr(self.rate_hz),
+            "--baud", str(self.baudrate),
+            "--garbage-rate", repr(self.garbage_rate),
+            "--seed", str(self.seed),
+            "--parent-pid", str(os.getpid()),
+        ]
+        if self.banner:
+            cmd.append("--banner")
+        if self.overload_n is not None:
+            cmd += ["--overload-n", repr(self.overload_n)]
+        if self.partial_first_line:
+            cmd.append("--partial-first-line")
+        if self._unplug_after_s is not None:
+            cmd += ["--unplug-after", repr(float(self._unplug_after_s))]
+            self._unplug_after_s = None
+        return cmd
 
     def describe(self) -> dict[str, Any]:
         return {
-            "driver": type(self).__name__,
-            "pty": self.pty_path,
-            "pid": self.pid,
+            **self._describe_base(),
             "rate_hz": self.rate_hz,
-            "baudrate": self.baudrate,
             "garbage_rate": self.garbage_rate,
             "partial_first_line": self.partial_first_line,
             "banner": self.banner,
             "overload_n": self.overload_n,
             "seed": self.seed,
             "clock": {"t0": self.clock.t0, "speed": self.clock.speed},
-            "reader": None if self._reader is None else self._reader.describe(),
         }
 
 
