@@ -278,3 +278,48 @@ class Rotation:
 
     def inverse(self, x, y):
         return self._rot(x, y, -1.0)
+
+
+@dataclass(frozen=True)
+class NeckingBand:
+    """A necking band across x: axial engineering strain
+    ``exx(X) = base_strain + (peak_strain - base_strain) * exp(-(X - xc)^2 / (2 width^2))``
+    with transverse contraction ``v = -poisson * exx(X) * (Y - yc)`` (so the band also shears).
+
+    ``u(xc) = 0``; the inverse map is found by Newton iteration on x (monotonic while exx > -1).
+    """
+
+    peak_strain: float = 0.3
+    width: float = 30.0
+    centre: tuple[float, float] = (0.0, 0.0)
+    base_strain: float = 0.0
+    poisson: float = 0.3
+
+    def strain(self, X):
+        """Axial engineering strain du/dX at reference abscissa X."""
+        X = np.asarray(X, dtype=float)
+        a = self.peak_strain - self.base_strain
+        return self.base_strain + a * np.exp(-0.5 * ((X - self.centre[0]) / self.width) ** 2)
+
+    def _u(self, X):
+        from scipy.special import erf
+
+        a = self.peak_strain - self.base_strain
+        d = np.asarray(X, dtype=float) - self.centre[0]
+        return self.base_strain * d + a * self.width * np.sqrt(np.pi / 2) * erf(
+            d / (np.sqrt(2) * self.width))
+
+    def displacement(self, X, Y):
+        X, Y = np.asarray(X, dtype=float), np.asarray(Y, dtype=float)
+        return self._u(X), -self.poisson * self.strain(X) * (Y - self.centre[1])
+
+    def inverse(self, x, y):
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        X = x - self._u(x)
+        for _ in range(50):
+            r = X + self._u(X) - x
+            X = X - r / (1.0 + self.strain(X))
+            if np.max(np.abs(r)) < 1e-12:
+                break
+        Y = self.centre[1] + (y - self.centre[1]) / (1.0 - self.poisson * self.strain(X))
+        return X, Y

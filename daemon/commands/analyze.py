@@ -1,0 +1,135 @@
+"""`strainwatch analyze`: offline DIC of a reference image and deformed images -> CSV.
+
+One row per point per deformed image: ``frame,x,y,u,v,exx,eyy,exy,zncc,status`` (frame: the
+image's position on the command line, the reference being 0; x, y in the reference image, px;
+u, v in px; Green-Lagrange strains; status as text). ``--json`` prints a summary.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _read_image(path: str) -> np.ndarray:
+    import cv2
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"image not found: {path}")
+    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError(f"cannot read {path}: use TIFF, PNG or JPEG (8 or 16 bit)")
+    if img.ndim == 3:
+        code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+        img = cv2.cvtColor(img, code)
+    if img.dtype not in (np.uint8, np.uint16):
+        raise ValueError(f"{path}: unsupported pixel type {img.dtype}; use 8 or 16 bit images")
+    return img
+
+
+def _read_roi(path: str | None):
+    from dic_core.roi import roi_from_dict
+
+    if path is None:
+        return None
+    import yaml
+
+    with open(path, encoding="utf-8") as fh:
+        spec = yaml.safe_load(fh) or {}
+    return roi_from_dict(spec)
+
+
+def run_analysis(args) -> dict:
+    """Run the analysis described by the parsed ``args``; write the CSV; return the summary."""
+    from dic_core.roi import grid_points, roi_mask
+    from dic_core.sequence import SequenceTracker
+    from dic_core.strain import strain_at_points
+    from dic_core.tracking import PointStatus
+
+    ref = _read_image(args.reference)
+    roi = _read_roi(args.roi)
+    pts = grid_points(ref.shape, subset_size=args.subset, step=args.step, roi=roi)
+    if len(pts) == 0:
+        raise ValueError("no points of interest: the ROI is empty or smaller than one subset")
+    mask = roi_mask(roi, ref.shape) if roi is not None and roi.exclude else None
+    seq = SequenceTracker(ref, pts, reference_mode=args.reference_mode, subset_size=args.subset,
+                          shape_function=args.shape, mask=mask, search_radius=args.search,
+                          spline_order=5 if args.interp == "quintic" else 3,
+                          prefilter_sigma=args.prefilter)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    n_conv = 0
+    n_total = 0
+    t_dic = 0.0
+    with open(out, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(["frame", "x", "y", "u", "v", "exx", "eyy", "exy", "zncc", "status"])
+        for frame, path in enumerate(args.deformed, start=1):
+            img = _read_image(path)
+            t0 = time.perf_counter()
+            r = seq.track(img)
+            t_dic += time.perf_counter() - t0
+            ok = r.status == PointStatus.CONVERGED
+            u = np.where(ok, r.u, np.nan)
+            v = np.where(ok, r.v, np.nan)
+            s = strain_at_points(pts, u, v, subset_size=args.subset,
+                                 strain_window=args.strain_window, step=float(args.step))
+            names = [PointStatus(int(c)).name.lower() for c in r.status]
+            for k in range(len(pts)):
+                w.writerow([frame, f"{pts[k, 0]:.3f}", f"{pts[k, 1]:.3f}", f"{u[k]:.6f}",
+                            f"{v[k]:.6f}", f"{s.exx[k]:.7g}", f"{s.eyy[k]:.7g}",
+                            f"{s.exy[k]:.7g}", f"{r.zncc[k]:.6f}", names[k]])
+            n_conv += int(ok.sum())
+            n_total += len(pts)
+            if not args.json:
+                print(f"frame {frame}/{len(args.deformed)}: {ok.mean() * 100:.1f} % converged",
+                      file=sys.stderr)
+    return {"points": int(len(pts)), "frames": len(args.deformed),
+            "converged_fraction": n_conv / max(1, n_total),
+            "time_per_point_s": t_dic / max(1, n_total),
+            "vsg_size_px": (args.strain_window - 1) * args.step + args.subset,
+            "reference_updates": list(seq.updates), "interpolation": args.interp,
+            "prefilter_px": args.prefilter, "out": str(out)}
+
+
+def _analyze(args) -> int:
+    try:
+        summary = run_analysis(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"strainwatch analyze: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(summary))
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("analyze",
+                       help="offline DIC: reference + deformed images -> CSV of u, v, strain")
+    p.add_argument("reference", help="reference image (TIFF, PNG or JPEG, 8 or 16 bit)")
+    p.add_argument("deformed", nargs="+", help="deformed images, in order")
+    p.add_argument("--roi", help="ROI YAML: include/exclude lists of rectangle/polygon/circle")
+    p.add_argument("--subset", type=int, default=21, help="subset size, px (default 21)")
+    p.add_argument("--step", type=int, default=10, help="grid step, px (default 10)")
+    p.add_argument("--shape", choices=["affine", "quadratic"], default="affine",
+                   help="subset shape function (default affine)")
+    p.add_argument("--strain-window", type=int, default=9, dest="strain_window",
+                   help="strain window, grid points per side (odd, default 9)")
+    p.add_argument("--reference", choices=["fixed", "incremental"], default="fixed",
+                   dest="reference_mode", help="fixed or incremental reference (default fixed)")
+    p.add_argument("--search", type=int, default=30, help="re-seed search radius, px (default 30)")
+    # Defaults from bench/accuracy.py: the quintic spline with a 0.5 px Gaussian pre-filter keeps
+    # the interpolation bias under 0.0005 px on synthetic and DIC Challenge images.
+    p.add_argument("--interp", choices=["cubic", "quintic"], default="quintic",
+                   help="B-spline interpolation (default quintic; cubic is ~1.5x faster)")
+    p.add_argument("--prefilter", type=float, default=0.5,
+                   help="Gaussian pre-filter sigma applied to all images, px (default 0.5; 0: off)")
+    p.add_argument("--out", required=True, help="output CSV")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+
+    p.set_defaults(func=_analyze)

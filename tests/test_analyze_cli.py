@@ -1,0 +1,75 @@
+"""`strainwatch analyze`: real image files in, CSV (and JSON summary) out."""
+from __future__ import annotations
+
+import csv
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from daemon.cli import main
+from dic_core import synthetic as S
+
+from dicdata import CENTRE, render
+
+
+@pytest.fixture(scope="module")
+def images(tmp_path_factory):
+    d = tmp_path_factory.mktemp("analyze")
+    ref = d / "ref.png"
+    cv2.imwrite(str(ref), render(seed=80))
+    # Deformed images: an 8-bit TIFF and a 16-bit PNG.
+    a = d / "def1.tif"
+    cv2.imwrite(str(a), render(S.UniformStrain(0.01, centre=CENTRE), seed=81))
+    b = d / "def2.png"
+    cv2.imwrite(str(b), render(S.UniformStrain(0.02, centre=CENTRE), seed=82).astype(np.uint16) * 257)
+    return d, ref, a, b
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_analyze_writes_one_row_per_point_and_image(images, capsys):
+    d, ref, a, b = images
+    out = d / "out.csv"
+    rc = main(["analyze", str(ref), str(a), str(b), "--subset", "21", "--step", "10",
+               "--strain-window", "7", "--out", str(out), "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    rows = _rows(out)
+    assert list(rows[0]) == ["frame", "x", "y", "u", "v", "exx", "eyy", "exy", "zncc", "status"]
+    assert {r["frame"] for r in rows} == {"1", "2"}
+    assert len(rows) == 2 * summary["points"] and summary["converged_fraction"] == 1.0
+    assert summary["time_per_point_s"] > 0 and summary["vsg_size_px"] == 6 * 10 + 21
+    for frame, e in (("1", 0.01), ("2", 0.02)):
+        fr = [r for r in rows if r["frame"] == frame]
+        x = np.array([float(r["x"]) for r in fr])
+        u = np.array([float(r["u"]) for r in fr])
+        assert np.allclose(u, e * (x - CENTRE[0]), atol=0.02)
+        exx = np.array([float(r["exx"]) for r in fr])
+        assert np.nanmedian(exx) == pytest.approx(e + 0.5 * e * e, abs=2e-4)  # Green-Lagrange
+        assert {r["status"] for r in fr} == {"converged"}
+
+
+def test_analyze_with_an_roi_file_and_incremental_reference(images):
+    d, ref, a, b = images
+    roi = d / "roi.yaml"
+    roi.write_text("include:\n  - rectangle: [40, 40, 200, 160]\nexclude:\n  - circle: [120, 100, 20]\n")
+    out = d / "roi.csv"
+    rc = main(["analyze", str(ref), str(a), str(b), "--roi", str(roi), "--subset", "21",
+               "--reference", "incremental", "--shape", "quadratic", "--out", str(out)])
+    assert rc == 0
+    rows = _rows(out)
+    xy = np.array([[float(r["x"]), float(r["y"])] for r in rows])
+    assert xy[:, 0].min() >= 40 and xy[:, 0].max() <= 200
+    assert not np.any(np.hypot(xy[:, 0] - 120, xy[:, 1] - 100) <= 20)
+
+
+def test_analyze_reports_a_missing_image(images, capsys):
+    d, ref, a, b = images
+    rc = main(["analyze", str(ref), str(d / "nope.tif"), "--out", str(d / "x.csv")])
+    assert rc == 2
+    assert "not found" in capsys.readouterr().err

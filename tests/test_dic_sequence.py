@@ -1,0 +1,66 @@
+"""Sequences: incremental reference to large strain, feature-based guesses for rotations."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dic_core import synthetic as S
+from dic_core.roi import grid_points
+from dic_core.seeds import GuessStatus, feature_guess, zncc_seed
+from dic_core.sequence import SequenceTracker
+from dic_core.tracking import PointStatus
+
+from dicdata import CENTRE, SHAPE, render
+
+
+def test_incremental_reference_tracks_a_ramp_to_40_percent():
+    pts = grid_points(SHAPE, subset_size=21, step=12, border=0)
+    pts = pts[np.abs(pts[:, 0] - CENTRE[0]) <= 50]  # stays in view at 40 %
+    ref = render(seed=20)
+    seq = SequenceTracker(ref, pts, reference_mode="incremental", subset_size=21,
+                          update_strain=0.12)
+    for k, e in enumerate(np.linspace(0.05, 0.40, 8)):
+        r = seq.track(render(S.UniformStrain(e, centre=CENTRE), seed=21 + k))
+    d = S.UniformStrain(0.40, centre=CENTRE)
+    ut, vt = d.displacement(*pts.T)
+    ok = r.status == PointStatus.CONVERGED
+    assert ok.all()
+    assert len(seq.updates) >= 2  # the reference really moved on
+    assert np.sqrt(np.mean((r.u - ut) ** 2 + (r.v - vt) ** 2)) < 0.02
+    # Gradients are composed back to the original reference (Lagrangian).
+    assert np.median(r.gradients[:, 0, 0]) == pytest.approx(0.40, abs=2e-3)
+    assert np.median(r.gradients[:, 1, 1]) == pytest.approx(-0.12, abs=2e-3)
+
+
+@pytest.mark.parametrize("degrees", [30, 180])
+def test_large_rotations_are_found_by_features(degrees):
+    d = S.Rotation(degrees, centre=CENTRE)
+    pts = grid_points(SHAPE, subset_size=31, step=15, border=0)
+    pts = pts[np.hypot(pts[:, 0] - CENTRE[0], pts[:, 1] - CENTRE[1]) < 70]
+    r = SequenceTracker(render(seed=30), pts, subset_size=31).track(render(d, seed=31))
+    ut, vt = d.displacement(*pts.T)
+    assert np.all(r.status == PointStatus.CONVERGED)
+    assert np.sqrt(np.mean((r.u - ut) ** 2 + (r.v - vt) ** 2)) < 0.01
+
+
+def test_feature_guess_recovers_the_affine_map():
+    d = S.Rotation(90, centre=CENTRE)
+    pts = np.array([[CENTRE[0] + 30, CENTRE[1]]])
+    g = feature_guess(render(seed=40), render(d, seed=41), pts)
+    assert g.status == GuessStatus.OK and g.n_inliers >= 20
+    assert np.allclose(g.matrix[:, :2], [[0, 1], [-1, 0]], atol=0.01)
+    ut, vt = d.displacement(*pts.T)
+    # A guess: IC-GN takes it from within a pixel or two.
+    assert abs(g.params[0, 0] - ut[0]) < 1.0 and abs(g.params[0, 3] - vt[0]) < 1.0
+
+
+def test_feature_guess_without_texture_says_so():
+    flat = np.full(SHAPE, 128, dtype=np.uint8)
+    g = feature_guess(flat, flat, np.array([[50.0, 50.0]]))
+    assert g.status == GuessStatus.TOO_FEW_MATCHES
+
+
+def test_zncc_seed_finds_an_integer_shift():
+    u, v, c = zncc_seed(render(seed=50), render(S.Translation(13.0, -7.0), seed=51),
+                        (120, 100), subset_size=31, search_radius=20)
+    assert (u, v) == (13.0, -7.0) and c > 0.9
