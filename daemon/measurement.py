@@ -61,6 +61,23 @@ class FrameMeasurement:
         })
 
 
+def prepare_kernels(config: TrackingConfig) -> float:
+    """Compile (first run) or load (later runs) the tracker's kernels on a small synthetic image,
+    so the first frame of a test is analysed at once. Returns the seconds it took."""
+    import time
+
+    from dic_core import synthetic
+
+    t0 = time.monotonic()
+    pattern = synthetic.make_speckle(160, 160, seed=0)
+    reference = synthetic.render(pattern, (160, 160))
+    moved = synthetic.render(pattern, (160, 160), synthetic.Translation(0.3, 0.2))
+    tracker = SubsetTracker(reference, np.array([[80.0, 80.0]]), subset_size=31,
+                            shape_function=config.shape_function, search_radius=8)
+    tracker.track(moved)
+    return time.monotonic() - t0
+
+
 def json_safe(obj):
     """``obj`` with every non-finite float (a lost point's NaN) replaced by None, numpy scalars
     made Python numbers: JSON has no NaN, and the log must never refuse a result."""

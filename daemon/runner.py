@@ -23,6 +23,7 @@ import yaml
 from daemon.config import ConfigError, RunConfig, load_config
 from daemon.control import ControlError, ControlServer, default_socket_path
 from daemon.live_view import blueprint
+from daemon.measurement import prepare_kernels
 from daemon.mcap_log import run_files
 from daemon.pipeline import Run, RunSummary, summary_text
 from drivers.base import DeviceError
@@ -128,6 +129,10 @@ def execute(config: RunConfig, *, out_dir: Path, sink: Sink, max_frames: int | N
     out_dir.mkdir(parents=True, exist_ok=True)
     rrd_path = out_dir / "run.rrd"
     config_text = config_path.read_text(encoding="utf-8") if config_path else None
+    if config.tracking.extensometer is not None or config.tracking.grid is not None:
+        print("strainwatch: preparing the DIC kernels (compiled on the first run, about 20-60 s; "
+              "cached afterwards)...", flush=True)
+        print(f"strainwatch: kernels ready in {prepare_kernels(config.tracking):.1f} s", flush=True)
     t_start = time.monotonic()
     mapping, calibration_meta = None, None
     if config.calibration:

@@ -132,3 +132,13 @@ def shutter_twin(tmp_path):
     twin = ShutterTwin(folder)
     yield twin
     twin.close()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def dic_kernels_compiled():
+    """Compile the tracker's numba kernels once, before any test starts a daemon: they are cached
+    on disk, so the daemons the tests start find them ready instead of compiling mid-run."""
+    from daemon.config import TrackingConfig
+    from daemon.measurement import prepare_kernels
+
+    prepare_kernels(TrackingConfig())
