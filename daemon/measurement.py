@@ -69,12 +69,19 @@ def prepare_kernels(config: TrackingConfig) -> float:
     from dic_core import synthetic
 
     t0 = time.monotonic()
-    pattern = synthetic.make_speckle(160, 160, seed=0)
-    reference = synthetic.render(pattern, (160, 160))
-    moved = synthetic.render(pattern, (160, 160), synthetic.Translation(0.3, 0.2))
-    tracker = SubsetTracker(reference, np.array([[80.0, 80.0]]), subset_size=31,
-                            shape_function=config.shape_function, search_radius=8)
-    tracker.track(moved)
+    shape = (240, 320)
+    pattern = synthetic.make_speckle(shape[1], shape[0], seed=0)
+    reference = synthetic.render(pattern, shape)
+    # a small step (converges from the last solution) and a jump (re-seeding paths)
+    frames = [synthetic.render(pattern, shape, synthetic.Translation(dx, dy))
+              for dx, dy in ((0.3, 0.2), (9.6, -7.3))]
+    grid = np.array([[x, y] for x in range(70, 260, 30) for y in range(70, 180, 30)], float)
+    for points in (grid[:2], grid):  # few points: splines on patches; many: on the whole frame
+        for patches in (True, False):
+            tracker = SubsetTracker(reference, points, subset_size=31, patch_mode=patches,
+                                    shape_function=config.shape_function, search_radius=16)
+            for frame in frames:
+                tracker.track(frame)
     return time.monotonic() - t0
 
 
