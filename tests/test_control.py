@@ -43,7 +43,8 @@ def controlled_run(tmp_path_factory):
     try:
         _wait_for(lambda: sock.exists() and _status(sock)["frames_analysed"] >= 3, 120, "frames")
         steps = {"socket_mode": stat.S_IMODE(os.stat(sock).st_mode)}
-        steps["status"] = _status(sock)
+        # the device-clock fit needs a few tenths of a second of samples after the stream starts
+        steps["status"] = _wait_for(lambda: (st := _status(sock))["clock_fit"] and st, 30, "clock fit")
         assert send_command({"cmd": "mark", "text": "first crack heard"}, path=sock)["ok"]
         steps["tare"] = send_command({"cmd": "tare"}, path=sock)
         frames_at_tare = _status(sock)["frames_analysed"]

@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
 
@@ -193,6 +193,8 @@ def test_dog_bone_outline_and_dots():
 @settings(max_examples=40, deadline=None)
 @given(uts_strain=st.floats(0.08, 0.3), extra=st.floats(0.05, 0.3), neck_offset=st.floats(-8, 8),
        neck_width=st.floats(2.0, 5.5), yield_mpa=st.floats(30, 120), frac=st.floats(0, 1))
+# a sharp, strong neck on which plain Newton cycled (found by hypothesis in CI)
+@example(uts_strain=0.125, extra=0.28125, neck_offset=0.0, neck_width=2.0, yield_mpa=30.0, frac=1.0)
 def test_any_consistent_model_inverts_exactly_and_keeps_its_nominal_strain(
         uts_strain, extra, neck_offset, neck_width, yield_mpa, frac):
     m = TensileTestModel(uts_strain=uts_strain, fracture_strain=uts_strain + extra,

@@ -176,15 +176,34 @@ class TensileDeformation:
         return u, v
 
     def reference_x(self, x):
-        """Reference x of the material now at deformed x ``x`` (Newton on x = X + u(X))."""
+        """Reference x of the material now at deformed x ``x``: the root of f(X) = X + u(X) - x.
+
+        f is strictly increasing (df/dX = 1 + eps > 0), so the root is bracketed; Newton steps are
+        taken inside the bracket and a bisection replaces any that would leave it (a sharp neck
+        can make plain Newton overshoot and cycle).
+        """
         x = np.asarray(x, dtype=float)
+        u_lo = self.axial_displacement(np.min(x, initial=0.0) - 1.0e4)
+        u_hi = self.axial_displacement(np.max(x, initial=0.0) + 1.0e4)
+        span = float(np.max(np.abs([u_lo, u_hi]))) + 1.0  # |u| is monotone: bounds it everywhere
+        lo, hi = x - span, x + span
         X = x - self.axial_displacement(x)
-        for _ in range(60):
-            step = (X + self.axial_displacement(X) - x) / (1.0 + self.axial_strain(X))
-            X = X - step
+        last_step = np.full(X.shape, 2.0 * span)
+        for _ in range(200):
+            f = X + self.axial_displacement(X) - x
+            lo = np.where(f < 0, X, lo)
+            hi = np.where(f > 0, X, hi)
+            newton = X - f / (1.0 + self.axial_strain(X))
+            # as rtsafe does: bisect when Newton would leave the bracket or is not converging
+            # fast (a step over half the previous one: the cycling a sharp neck causes)
+            good = (newton > lo) & (newton < hi) & (np.abs(newton - X) <= 0.5 * np.abs(last_step))
+            X_new = np.where(good, newton, 0.5 * (lo + hi))
+            step = X_new - X
+            last_step = np.where(step != 0, step, last_step)
+            X = X_new
             if np.all(np.abs(step) <= 1e-12 * (1.0 + np.abs(X))):
                 break
-        else:  # pragma: no cover - 1 + eps >= 1 and smooth: Newton converges in a few steps
+        else:  # pragma: no cover - the bracket halves at least every other step
             raise RuntimeError("TensileDeformation.inverse did not converge; report this model")
         return X
 
