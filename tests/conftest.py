@@ -17,6 +17,12 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# Property tests draw the same examples on every run (CI and a user's checkout alike), so a red
+# run is reproducible; explicit @example cases pin the interesting ones found so far.
+settings.register_profile("strainwatch", derandomize=True, database=None)
+settings.load_profile("strainwatch")
 
 
 def _make_vcamera_dir() -> Path:
