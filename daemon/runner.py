@@ -126,14 +126,7 @@ def _apply_reload(run: Run, config_path: Path | None) -> None:
 def execute(config: RunConfig, *, out_dir: Path, sink: Sink, max_frames: int | None = None,
             config_path: Path | None = None, control_socket: Path | None = None) -> int:
     """Run a test to the end (or until stopped); print where the files are. Returns an exit code."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    rrd_path = out_dir / "run.rrd"
     config_text = config_path.read_text(encoding="utf-8") if config_path else None
-    if config.tracking.extensometer is not None or config.tracking.grid is not None:
-        print("strainwatch: preparing the DIC kernels (compiled on the first run, about 20-60 s; "
-              "cached afterwards)...", flush=True)
-        print(f"strainwatch: kernels ready in {prepare_kernels(config.tracking):.1f} s", flush=True)
-    t_start = time.monotonic()
     mapping, calibration_meta = None, None
     if config.calibration:
         from daemon.calibration_file import CalibrationFileError, load_plane_mapping
@@ -148,20 +141,32 @@ def execute(config: RunConfig, *, out_dir: Path, sink: Sink, max_frames: int | N
             return 2
         calibration_meta = {"path": str(cal_path.resolve()), "id": mapping.calibration_id,
                             "yaml": cal_path.read_text(encoding="utf-8")}
-    rig = None
-    if config.uses_simulation:
-        from drivers.simulated.rig import SimulatedRig
+    if config.tracking.extensometer is not None or config.tracking.grid is not None:
+        print("strainwatch: preparing the DIC kernels (compiled on the first run, about 20-60 s; "
+              "cached afterwards)...", flush=True)
+        print(f"strainwatch: kernels ready in {prepare_kernels(config.tracking):.1f} s", flush=True)
+    t_start = time.monotonic()
+    try:
+        rig = None
+        if config.uses_simulation:
+            from drivers.simulated.rig import SimulatedRig
 
-        overrides = {**config.simulation.model, **camera_model_overrides(config.camera.url)}
-        rig = SimulatedRig.start(seed=config.simulation.seed, speed=config.simulation.speed,
-                                 overrides=overrides)
-    camera = open_camera(config.camera.url, rig=rig)
-    load = None
-    if config.load.url:
-        load = open_load_source(config.load.url, baudrate=config.load.baudrate,
-                                profile=config.load.profile, rig=rig, rate_hz=config.load.rate_hz,
-                                garbage_rate=config.load.garbage_rate,
-                                unplug_after_s=config.load.unplug_after_s)
+            overrides = {**config.simulation.model, **camera_model_overrides(config.camera.url)}
+            rig = SimulatedRig.start(seed=config.simulation.seed, speed=config.simulation.speed,
+                                     overrides=overrides)
+        camera = open_camera(config.camera.url, rig=rig)
+        load = None
+        if config.load.url:
+            load = open_load_source(config.load.url, baudrate=config.load.baudrate,
+                                    profile=config.load.profile, rig=rig,
+                                    rate_hz=config.load.rate_hz,
+                                    garbage_rate=config.load.garbage_rate,
+                                    unplug_after_s=config.load.unplug_after_s)
+    except (DeviceError, ValueError) as err:  # a device URL or model field the config got wrong
+        print(f"strainwatch: {err}", file=sys.stderr)
+        return 2
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rrd_path = out_dir / "run.rrd"
     rec, served = open_recording(sink, rrd_path)
     if served is not None:
         print(f"Rerun web viewer: open {served.web_url}", flush=True)

@@ -252,3 +252,15 @@ def test_results_in_mm_carry_the_calibration_that_produced_them(tmp_path):
     (tmp_path / "cal.yaml").write_text("strainwatch_calibration: 1\nid: x\n")
     r = strainwatch("run", "-c", str(cfg), "--headless", "--frames", "3", "--out", str(tmp_path / "o2"))
     assert r.returncode == 2 and "cal.yaml" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_wrong_device_url_is_a_clear_error_before_anything_is_written(tmp_path):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text('camera: {url: "sim://tensile?fsp=10"}\n')
+    r = strainwatch("run", "-c", str(cfg), "--headless", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2
+    assert "unknown option 'fsp'; allowed: drop_rate, fps" in r.stderr and "Traceback" not in r.stderr
+    cfg.write_text('camera: {url: "webcam0"}\n')
+    r = strainwatch("run", "-c", str(cfg), "--headless", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "unknown scheme" in r.stderr and "v4l2:///dev/video0" in r.stderr
+    assert not (tmp_path / "o").exists()
