@@ -163,8 +163,9 @@ class _ChangeStep(TriggerPolicy):
         super().reset()
         self._at_last: float | None = None
 
+    @abc.abstractmethod
     def _value(self, obs: Observation) -> float | None:
-        raise NotImplementedError
+        """The observed quantity this policy steps on (load or strain), None when unknown."""
 
     def _step(self, obs):
         v = self._value(obs)

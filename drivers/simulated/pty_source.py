@@ -8,6 +8,7 @@ is. This base owns that plumbing — the pty pair, the process, its start-up han
 """
 from __future__ import annotations
 
+import abc
 import json
 import os
 import select
@@ -43,8 +44,9 @@ class PtySimulatedSource(LoadSource):
         self._report: dict[str, Any] | None = None
         self._stderr = ""
 
+    @abc.abstractmethod
     def _command(self, master: int) -> list[str]:
-        raise NotImplementedError  # pragma: no cover - every twin gives its own command line
+        """The simulator's command line; it writes to the pty master ``master``."""
 
     @property
     def pid(self) -> int | None:
