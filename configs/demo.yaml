@@ -1,5 +1,5 @@
 # strainwatch demo: a simulated tensile test of an aluminium 6061-O dog-bone (ASTM E8 sheet type),
-# no hardware needed. Copy this file and edit it for a real test (see configs/README.md).
+# no hardware needed. For a real bench start from lab-webcam-mark10.yaml (see configs/README.md).
 
 camera:
   # The simulated camera: 1280 x 800 at 10 frames per second, sensor noise 2 grey levels.

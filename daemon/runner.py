@@ -165,17 +165,19 @@ def execute(config: RunConfig, *, out_dir: Path, sink: Sink, max_frames: int | N
     except (DeviceError, ValueError) as err:  # a device URL or model field the config got wrong
         print(f"strainwatch: {err}", file=sys.stderr)
         return 2
-    out_dir.mkdir(parents=True, exist_ok=True)
     rrd_path = out_dir / "run.rrd"
-    rec, served = open_recording(sink, rrd_path)
-    if served is not None:
-        print(f"Rerun web viewer: open {served.web_url}", flush=True)
     summary: RunSummary | None = None
+    rec = served = None
     try:
         with contextlib.ExitStack() as stack:
             stack.enter_context(camera)
             if load is not None:
                 stack.enter_context(load)
+            # the output folder and the viewer (or .rrd) only once the devices are there
+            out_dir.mkdir(parents=True, exist_ok=True)
+            rec, served = open_recording(sink, rrd_path)
+            if served is not None:
+                print(f"Rerun web viewer: open {served.web_url}", flush=True)
             metadata = {
                 "strainwatch.run": {
                     "software_version": software_version(),
@@ -229,8 +231,9 @@ def execute(config: RunConfig, *, out_dir: Path, sink: Sink, max_frames: int | N
         print(f"strainwatch: {err}", file=sys.stderr)
         return 2
     finally:
-        rec.flush(timeout_sec=30)
-        rec.disconnect()
+        if rec is not None:
+            rec.flush(timeout_sec=30)
+            rec.disconnect()
         if served is not None and summary is not None:
             print(f"the web viewer keeps serving at {served.web_url}; press Ctrl+C to quit", flush=True)
             with contextlib.suppress(KeyboardInterrupt):

@@ -45,3 +45,14 @@ def test_identical_extensometer_points_are_refused():
     with pytest.raises(ConfigError, match="same point"):
         parse_config({"camera": {"url": "sim://tensile"},
                       "tracking": {"extensometer": {"point_a": [5, 5], "point_b": [5, 5]}}})
+
+
+def test_every_shipped_config_is_valid():
+    from pathlib import Path
+
+    folder = Path(bundled_config_path("demo")).parent
+    configs = sorted(folder.glob("*.yaml"))
+    assert len(configs) >= 2
+    for path in configs:
+        cfg = load_config(path)
+        assert cfg.camera.url and cfg.tracking.extensometer is not None, path

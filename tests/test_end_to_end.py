@@ -264,3 +264,15 @@ def test_a_wrong_device_url_is_a_clear_error_before_anything_is_written(tmp_path
     r = strainwatch("run", "-c", str(cfg), "--headless", "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "unknown scheme" in r.stderr and "v4l2:///dev/video0" in r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_an_absent_camera_is_a_clear_error_and_leaves_no_output_folder(tmp_path):
+    cfg = tmp_path / "lab.yaml"
+    cfg.write_text('camera: {url: "v4l2:///dev/v4l/by-id/no-such-camera"}\n'
+                   'tracking: {extensometer: {point_a: [10, 10], point_b: [100, 10]}}\n')
+    r = strainwatch("run", "-c", str(cfg), "--headless", "--out", str(tmp_path / "o"),
+                    "--socket", str(tmp_path / "c.sock"))
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "no-such-camera" in r.stderr and "strainwatch devices" in r.stderr
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path / "o").exists()

@@ -1,0 +1,29 @@
+# A real bench: a USB webcam on V4L2 and a Mark-10 force gauge polled over USB-serial.
+# Copy this file, then change the device paths, the extensometer points and the grid region
+# (reference-image pixels: open a frame from `strainwatch check -c this.yaml --save DIR`).
+
+camera:
+  # exposure is in the camera's own units (100 us on UVC); focus locked at a fixed value
+  url: v4l2:///dev/v4l/by-id/usb-046d_HD_Pro_Webcam_C920-video-index0?width=1920&height=1080&fps=15&fourcc=MJPG&exposure=150&focus=30
+
+load:
+  url: /dev/serial/by-id/usb-FTDI_FT232R_USB_UART-if00-port0
+  profile: mark10      # polls with "?"; see drivers/load_profiles/ or give your own YAML file
+  rate_hz: 20          # polls per second
+
+# calibration: cal.yaml   # from `strainwatch calibrate ...`: results in mm
+
+tracking:
+  extensometer:
+    point_a: [660.0, 540.0]
+    point_b: [1260.0, 540.0]
+    subset_size: 51
+  grid:
+    roi: [640, 470, 1280, 610]
+    step: 40
+    subset_size: 31
+  search_radius: 40
+
+recording:
+  image_format: png     # lossless, for re-analysis
+  segment_minutes: 30   # long tests rotate into run.mcap, run-0001.mcap, ...
