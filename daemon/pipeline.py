@@ -103,7 +103,6 @@ class Run:
         self._record_q: queue.Queue = queue.Queue(maxsize=20_000)
         self._view_q: queue.Queue = queue.Queue(maxsize=64)
         self._slot = LatestSlot()
-        self._capture_done = threading.Event()
         self._load_stop = threading.Event()
         self._failed: list[Worker] = []
         #: host time of test time 0 on the viewer's timeline: when the run was set up
@@ -168,7 +167,6 @@ class Run:
                     self.stop_event.set()
         finally:
             self._slot.close()
-            self._capture_done.set()
 
     def _load_reader(self) -> None:
         src, link = self.load_source, self.load_link
@@ -408,7 +406,6 @@ class Run:
     def _shutdown(self, workers: dict[str, Worker]) -> None:
         # Order matters: no frame, load or result that arrived may miss the recorder.
         workers["capture"].join(timeout=10)
-        self._capture_done.wait(timeout=1)
         workers["tracker"].join(timeout=30)
         if "load" in workers:
             self._load_stop.set()
