@@ -23,6 +23,18 @@ TWINS = sorted(DEVICES)
 #: Print resolution of each twin's reading, in newtons (sets how well a value says its time).
 RESOLUTION_N = {"mark10": 1e-3, "imada": 0.1, "omega-dp41": 0.01,
                 "weighing-indicator": 1e-3 * 9.80665, "hx711": 1e-3}
+_LBF_N = 0.45359237 * 9.80665
+#: ... and after the unit-change fault: 0.001 lbf is 4.4 mN, coarser than the mark10's 0.001 N.
+RESOLUTION_CHANGED_N = {"mark10": 1e-3 * _LBF_N, "imada": 0.01 * 9.80665,
+                        "weighing-indicator": 1e-3 * _LBF_N}
+
+
+def _step_n(device: str, sample: LoadSample) -> float:
+    """The print step, in newtons, of the unit this reading was printed in."""
+    changed = DEVICES[device].unit_change
+    if changed is not None and sample.raw.endswith((changed, changed + "TO")):
+        return RESOLUTION_CHANGED_N[device]
+    return RESOLUTION_N[device]
 
 
 def _drain(src, *, limit_s: float) -> list[LoadSample]:
@@ -141,10 +153,12 @@ def test_every_fault_is_an_event_and_no_good_line_is_lost(device):
     assert kinds.count("end-of-test") == 1 and "disconnected" not in kinds
     assert c.unsolicited == 0  # the cut line at connect is the banner's tail, not a reading
     # the readings are the ramp, in order, in newtons whatever unit the device showed
+    # Each printed value is within half its print step of the true load; two of them, a step.
     loads = np.array([s.load_n for s in samples])
-    assert np.all(np.diff(loads) >= -RESOLUTION_N[device])
-    assert loads[0] == pytest.approx(report["first_load_n"], abs=RESOLUTION_N[device])
-    assert loads[-1] == pytest.approx(report["last_load_n"], abs=2 * RESOLUTION_N[device])
+    steps = np.array([_step_n(device, s) for s in samples])
+    assert np.all(np.diff(loads) >= -np.maximum(steps[1:], steps[:-1]))
+    assert loads[0] == pytest.approx(report["first_load_n"], abs=0.5 * steps[0] + 1e-9)
+    assert loads[-1] == pytest.approx(report["last_load_n"], abs=0.5 * steps[-1] + 1e-9)
 
 
 @pytest.mark.parametrize("device", TWINS)
