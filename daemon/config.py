@@ -102,7 +102,7 @@ class DotsConfig(_Strict):
     max_area_px: float = Field(default=20_000.0, gt=0)
     min_circularity: float = Field(default=0.7, gt=0, le=1)
     min_contrast: float = Field(default=20.0, ge=0)
-    centre: Literal["ellipse-fit", "grey-centroid", "binary-centroid"] = "ellipse-fit"
+    centre: Literal["model-fit", "ellipse-fit", "grey-centroid", "binary-centroid"] = "model-fit"
     max_jump_px: float = Field(default=30.0, gt=0)
     pairs: list[tuple[int, int]] = Field(default_factory=list)
 

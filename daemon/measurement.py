@@ -62,8 +62,8 @@ class FrameMeasurement:
 
 
 def prepare_kernels(config: TrackingConfig) -> float:
-    """Compile (first run) or load (later runs) the tracker's kernels on a small synthetic image,
-    so the first frame of a test is analysed at once. Returns the seconds it took."""
+    """Compile (first run) or load (later runs) the tracker's and the dot fit's kernels on small
+    synthetic images, so the first frame of a test is analysed at once. Returns the seconds it took."""
     import time
 
     from dic_core import synthetic
@@ -82,6 +82,12 @@ def prepare_kernels(config: TrackingConfig) -> float:
                                     shape_function=config.shape_function, search_radius=16)
             for frame in frames:
                 tracker.track(frame)
+    # and the dot model fit's kernel (the default centre method of dot targets)
+    from dic_core.synthetic_targets import render_dots_image
+
+    segment_dots(render_dots_image((60, 60), np.array([[30.3, 29.6]]), 8.0, noise_sigma=1.0,
+                                   rng=np.random.default_rng(0)),
+                 options=SegmentationOptions(centre=CentreMethod.MODEL_FIT))
     return time.monotonic() - t0
 
 

@@ -11,15 +11,18 @@ centroids, distances), done automatically and to hundredths of a pixel:
      the full contrast so that only the edge ring carries noise [2]_;
    * ``ELLIPSE_FIT``: least-squares ellipse [3]_ through sub-pixel edge points found where radial
      profiles cross the mid grey level;
+   * ``MODEL_FIT``: least squares of a pixel-integrated soft-edged ellipse on a sloping background
+     to the grey pixels (:mod:`dic_core.dot_model`), started from the ellipse fit;
    * ``BINARY_CENTROID``: the thresholded blob's centroid (the thesis's method; for comparison).
-   The default is ``ELLIPSE_FIT``: measured by ``bench/targets.py`` at noise sigma 2 grey levels
-   (contrast 160, 120 dots per cell) it has the lowest error -- per-axis RMS 0.0046 px at radius
-   5 px, 0.0040 at 8 px, 0.0030 at 12 px (radial RMS 0.0066 / 0.0057 / 0.0043), against
-   0.0061 / 0.0046 / 0.0034 for the grey centroid and 0.083 / 0.047 / 0.042 for the binary
-   centroid. Only the ellipse fit's edge points allow the perspective-free centre on the plane
-   (:func:`centre_on_plane`). The edge is found on a copy smoothed by a
-   Gaussian of 1 px (without it the crossings depend on the edge's phase against the pixel grid
-   and the fit is biased by ~0.009 px). It costs more time than the centroid (see the bench).
+   The default is ``MODEL_FIT``: it uses every pixel's grey level and reaches the Cramer-Rao
+   bound. Measured by ``bench/targets.py`` at noise sigma 2 grey levels (contrast 160, sharp
+   dots, 120 per cell), per-axis RMS at radius 5 / 8 / 12 px: model fit 0.0035 / 0.0029 /
+   0.0023 px (radial 0.0050 / 0.0041 / 0.0033); ellipse fit 0.0046 / 0.0040 / 0.0030; grey
+   centroid 0.0061 / 0.0046 / 0.0034; binary centroid 0.083 / 0.047 / 0.042. The fits' edge
+   points allow the perspective-free centre on the plane (:func:`centre_on_plane`). The
+   ellipse fit finds the edge on a copy smoothed by a Gaussian of 1 px (without it the crossings
+   depend on the edge's phase against the pixel grid and the fit is biased by ~0.009 px). The
+   fits cost more time than the centroid (see the bench).
 5. Identities: Hungarian assignment (scipy ``linear_sum_assignment``) of the detections to each
    target's predicted position (constant velocity); unmatched targets are LOST, and RECOVERED when
    matched again; never silently renumbered.
@@ -42,6 +45,8 @@ import numpy as np
 from scipy import ndimage
 from scipy.optimize import linear_sum_assignment
 
+from .dot_model import FitStatus, fit_dot_model
+
 
 class Polarity(str, enum.Enum):
     DARK = "dark"
@@ -58,6 +63,7 @@ class CentreMethod(str, enum.Enum):
     GREY_CENTROID = "grey-centroid"
     ELLIPSE_FIT = "ellipse-fit"
     BINARY_CENTROID = "binary-centroid"
+    MODEL_FIT = "model-fit"
 
 
 @dataclass(frozen=True)
@@ -74,7 +80,7 @@ class SegmentationOptions:
     max_area_px: float = 200_000.0
     min_circularity: float = 0.6
     min_contrast: float = 20.0
-    centre: CentreMethod = CentreMethod.ELLIPSE_FIT
+    centre: CentreMethod = CentreMethod.MODEL_FIT
 
     def __post_init__(self):
         if self.threshold is ThresholdMethod.MANUAL and self.manual_threshold is None:
@@ -86,7 +92,8 @@ class SegmentationOptions:
 @dataclass(frozen=True)
 class Dot:
     """One dot: sub-pixel centre (px), area (px), circularity (1 = a disc), contrast (grey levels);
-    ``edge_px`` holds the sub-pixel edge points when the centre came from the ellipse fit."""
+    ``edge_px`` holds sub-pixel edge points (ellipse and model fits); ``centre_sigma_px`` the
+    centre's standard error per axis from the model fit's residual (None for other methods)."""
 
     x_px: float
     y_px: float
@@ -94,6 +101,7 @@ class Dot:
     circularity: float
     contrast: float
     edge_px: np.ndarray | None = field(default=None, repr=False, compare=False)
+    centre_sigma_px: float | None = None
 
 
 def _to_float_dark(image: np.ndarray, polarity: Polarity) -> np.ndarray:
@@ -193,6 +201,34 @@ def _edge_points(g: np.ndarray, cx: float, cy: float, radius: float, level: floa
     return np.column_stack([cx + np.cos(t[i]) * rr, cy + np.sin(t[i]) * rr])
 
 
+_EDGE_METHODS = (CentreMethod.ELLIPSE_FIT, CentreMethod.MODEL_FIT)
+
+
+def _fit_model(g, labels, k, xs, ys, radius, bg, contrast):
+    """The model fit of dot ``k`` (pixels ``xs, ys``), started from the blob's centroid and the
+    ellipse of its second moments; None if it did not converge."""
+    cx, cy = float(xs.mean()), float(ys.mean())
+    # a uniform ellipse's second moments are a quarter of its squared semi-axes
+    cov = np.cov(np.stack([xs, ys]).astype(float)) + np.eye(2) / 12.0  # + a pixel's own spread
+    try:
+        A = np.linalg.inv(4.0 * cov)
+    except np.linalg.LinAlgError:
+        return None
+    conic = (float(A[0, 0]), float(A[0, 1]), float(A[1, 1]))
+    if conic[0] <= 0 or conic[0] * conic[2] - conic[1] ** 2 <= 0:
+        return None
+    # the window reaches 6 px past the ellipse's major semi-axis: the background around it
+    reach = max(radius, np.linalg.eigvalsh(A)[0] ** -0.5)
+    m = int(np.ceil(reach + 6))
+    y0, x0 = max(int(round(cy)) - m, 0), max(int(round(cx)) - m, 0)
+    y1, x1 = min(int(round(cy)) + m + 1, g.shape[0]), min(int(round(cx)) + m + 1, g.shape[1])
+    lab = labels[y0:y1, x0:x1]
+    others = ndimage.binary_dilation((lab != 0) & (lab != k), iterations=2)
+    fit = fit_dot_model(g[y0:y1, x0:x1], x0=cx, y0=cy, radius_px=radius, background=bg,
+                        contrast=contrast, valid=~others, origin=(x0, y0), conic=conic)
+    return fit if fit.status is FitStatus.CONVERGED else None
+
+
 def segment_dots(image: np.ndarray, *, options: SegmentationOptions = SegmentationOptions()) -> list[Dot]:
     """Find dots in an image and locate their centres to sub-pixel accuracy.
 
@@ -237,6 +273,7 @@ def segment_dots(image: np.ndarray, *, options: SegmentationOptions = Segmentati
             continue
         yy, xx = np.mgrid[y0:y1, x0:x1]
         cy_b, cx_b = float(yy[own].mean()), float(xx[own].mean())
+        sigma = None
         if options.centre is CentreMethod.BINARY_CENTROID:
             cx, cy = cx_b, cy_b
         elif options.centre is CentreMethod.GREY_CENTROID:
@@ -244,6 +281,11 @@ def segment_dots(image: np.ndarray, *, options: SegmentationOptions = Segmentati
             w[inner] = contrast  # interior carries no position information, only noise
             w[~near] = 0.0
             cx, cy = float((w * xx).sum() / w.sum()), float((w * yy).sum() / w.sum())
+        elif options.centre is CentreMethod.MODEL_FIT:
+            fit = _fit_model(g, labels, k, xx[own], yy[own], radius, bg, contrast)
+            if fit is None:
+                continue  # the model did not converge: no centre rather than a wrong one
+            cx, cy, edge, sigma = fit.x_px, fit.y_px, fit.edge_points(), fit.centre_sigma_px
         else:
             level = 0.5 * (bg + fg)
             # profiles sampled in a window only: the cubic spline prefilter is global
@@ -260,7 +302,7 @@ def segment_dots(image: np.ndarray, *, options: SegmentationOptions = Segmentati
             cx, cy = c[0] + wx0, c[1] + wy0
             edge = pts + [wx0, wy0]
         dots.append(Dot(float(cx), float(cy), area, float(circ), float(contrast),
-                        edge if options.centre is CentreMethod.ELLIPSE_FIT else None))
+                        edge if options.centre in _EDGE_METHODS else None, sigma))
     dots.sort(key=lambda d: (round(d.y_px / 10), round(d.x_px / 10)))
     return dots
 
@@ -406,7 +448,7 @@ def centre_on_plane(dot: Dot, mapping) -> np.ndarray:
     Parameters
     ----------
     dot : Dot
-        From :func:`segment_dots` (``CentreMethod.ELLIPSE_FIT`` keeps the edge points).
+        From :func:`segment_dots` (``ELLIPSE_FIT`` and ``MODEL_FIT`` keep the edge points).
     mapping : dic_core.plane_mapping.PlaneMapping
         The pixel -> mm map of the specimen plane.
     """

@@ -355,14 +355,26 @@ def render_plane(camera: CameraModel, pose: PlanePose, pattern, *, supersample: 
 
 def render_dots_image(shape: tuple[int, int], centres_px: np.ndarray, radius_px: float, *,
                       dot: float = 40.0, ground: float = 200.0, supersample: int = 4,
-                      noise_sigma: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:
+                      noise_sigma: float = 0.0, rng: np.random.Generator | None = None,
+                      blur_sigma: float = 0.0,
+                      shading_per_px: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
     """Dots of ``radius_px`` at exact sub-pixel ``centres_px`` on a flat ground, straight in image
-    coordinates (no camera): the known-answer case for centre accuracy."""
+    coordinates (no camera): the known-answer case for centre accuracy.
+
+    ``blur_sigma`` (px) is a Gaussian optical blur; ``shading_per_px`` (grey levels per px in x
+    and y, about the image centre) the uneven light of a lamp to one side. Both are applied
+    before the noise and the 8-bit quantisation."""
     u, v = pixel_grid(shape, supersample=supersample)
     pattern = DotPlate(centres_mm=np.asarray(centres_px, dtype=float), radius_mm=radius_px,
                        dot=dot, plate=ground)
     w = np.full(u.shape, 1.0 / supersample)
     img = block_mean(pattern(u, v, w, w), supersample)
+    if any(shading_per_px):
+        yy, xx = np.mgrid[0:shape[0], 0:shape[1]]
+        img = (img + shading_per_px[0] * (xx - 0.5 * (shape[1] - 1))
+               + shading_per_px[1] * (yy - 0.5 * (shape[0] - 1)))
+    if blur_sigma > 0:
+        img = cv2.GaussianBlur(img, (0, 0), blur_sigma, borderType=cv2.BORDER_REFLECT)
     return quantise(img, noise_sigma=noise_sigma, rng=rng)
 
 

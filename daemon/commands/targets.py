@@ -39,7 +39,7 @@ def register(subparsers) -> None:
     p.add_argument("--polarity", choices=[x.value for x in Polarity], default="dark")
     p.add_argument("--threshold", default="otsu",
                    help="otsu, adaptive, or a grey level for a manual threshold (default otsu)")
-    p.add_argument("--centre", choices=[c.value for c in CentreMethod], default="ellipse-fit")
+    p.add_argument("--centre", choices=[c.value for c in CentreMethod], default="model-fit")
     p.add_argument("--min-area", type=float, default=12.0, help="smallest dot area (px)")
     p.add_argument("--max-area", type=float, default=200_000.0, help="largest dot area (px)")
     p.add_argument("--min-circularity", type=float, default=0.6)
