@@ -24,6 +24,9 @@ tracking:
     point_a: [287.5, 400.0]
     point_b: [912.5, 400.0]
     subset_size: 51
+    # nine subsets across the specimen at each mark (+-40 px of its 78 px half-width), each
+    # mark's displacement fitted over them: ~1.5x less strain noise than one subset per mark
+    band: {half_length_px: 0, half_width_px: 40, step_px: 10}
   grid:
     roi: [270, 340, 930, 460]   # inside the parallel section
     step: 60

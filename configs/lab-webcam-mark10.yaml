@@ -18,6 +18,9 @@ tracking:
     point_a: [660.0, 540.0]
     point_b: [1260.0, 540.0]
     subset_size: 51
+    # less noise: a band of subsets across the specimen at each mark. Keep half_width_px plus
+    # half a subset inside the specimen's edges (measure its width in the first frame):
+    # band: {half_length_px: 0, half_width_px: 40, step_px: 10}
   grid:
     roi: [640, 470, 1280, 610]
     step: 40

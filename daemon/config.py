@@ -58,12 +58,25 @@ class SimulationConfig(_Strict):
     model: dict = Field(default_factory=dict, description="TensileTestModel fields to override")
 
 
+class GaugeBandConfig(_Strict):
+    """A band of subsets across the specimen at each gauge mark instead of one subset: each
+    mark's displacement is an affine fit over its band (less noise; see
+    ``dic_core.extensometer.mark_displacement``). Keep ``half_width_px`` plus half a subset
+    inside the specimen's edges, and ``half_length_px`` plus half a subset inside the parallel
+    section (the strain falls off beyond it and would bias the fit)."""
+
+    half_length_px: float = Field(default=0.0, ge=0)
+    half_width_px: float = Field(gt=0)
+    step_px: float = Field(default=15.0, gt=0)
+
+
 class ExtensometerConfig(_Strict):
     """A two-point virtual extensometer, in reference-image pixels."""
 
     point_a: tuple[float, float]
     point_b: tuple[float, float]
     subset_size: int = Field(default=51, ge=11, le=301)
+    band: GaugeBandConfig | None = None
 
     @model_validator(mode="after")
     def _distinct(self):

@@ -13,9 +13,9 @@ import numpy as np
 from daemon.config import DotsConfig, TrackingConfig
 from daemon.load_history import LoadAtFrame
 from dic_core.dot_targets import (CentreMethod, Polarity, SegmentationOptions, TargetStatus,
-                                  ThresholdMethod, pair_distances, segment_dots, start_tracks,
-                                  track_dots)
-from dic_core.extensometer import extensometer_strain
+                                  ThresholdMethod, centre_on_plane, pair_distances, segment_dots,
+                                  start_tracks, track_dots)
+from dic_core.extensometer import extensometer_strain, gauge_band_points, mark_displacement
 from dic_core.tracking import PointStatus, SubsetTracker
 from drivers.base import Frame
 
@@ -135,6 +135,7 @@ class DotTracker:
             min_contrast=config.min_contrast, centre=CentreMethod(config.centre))
         self._state = None
         self._reference: dict[int, np.ndarray] = {}
+        self._reference_mm: dict[int, np.ndarray] = {}
 
     def _find(self, image: np.ndarray):
         x0 = y0 = 0
@@ -142,16 +143,27 @@ class DotTracker:
             x0, y0 = int(max(0, self.config.roi[0])), int(max(0, self.config.roi[1]))
             image = image[y0:int(self.config.roi[3]), x0:int(self.config.roi[2])]
         dots = segment_dots(image, options=self.options)
-        return [dataclasses.replace(d, x_px=d.x_px + x0, y_px=d.y_px + y0) for d in dots]
+        return [dataclasses.replace(d, x_px=d.x_px + x0, y_px=d.y_px + y0,
+                                    edge_px=None if d.edge_px is None else d.edge_px + [x0, y0])
+                for d in dots]
 
     def measure(self, image: np.ndarray) -> tuple[list[dict], list[dict]]:
         found = self._find(image)
-        if self._state is None:
+        first = self._state is None
+        if first:
             self._state, tracked = start_tracks(found)
             self._reference = {t.id: np.array([t.x_px, t.y_px]) for t in tracked}
         else:
             self._state, tracked = track_dots(self._state, found, max_jump_px=self.config.max_jump_px)
         now = {t.id: np.array([t.x_px, t.y_px]) for t in tracked if t.status != TargetStatus.LOST}
+        if self.mapping is not None:
+            # centres on the specimen plane from each dot's fitted edge: free of perspective
+            by_position = {(d.x_px, d.y_px): d for d in found}
+            now_mm = {t.id: centre_on_plane(by_position[(t.x_px, t.y_px)], self.mapping)
+                      for t in tracked if t.status != TargetStatus.LOST
+                      and (t.x_px, t.y_px) in by_position}
+            if first:
+                self._reference_mm = dict(now_mm)
         # pair_distances works in whatever unit it is given: px here, mm with a calibration
         pairs_px = pair_distances(now, self._reference, self.config.pairs)
         dots = [{"id": t.id, "x": t.x_px, "y": t.y_px, "area_px": t.area_px,
@@ -159,8 +171,7 @@ class DotTracker:
         out = [{"a": p.a, "b": p.b, "distance_px": p.distance_mm, "reference_px": p.reference_mm,
                 "strain": p.strain} for p in pairs_px]
         if self.mapping is not None:
-            mm = {i: self.mapping.px_to_mm(p)[0] for i, p in now.items()}
-            ref_mm = {i: self.mapping.px_to_mm(p)[0] for i, p in self._reference.items()}
+            mm, ref_mm = now_mm, self._reference_mm
             for d in dots:
                 if d["id"] in mm:
                     d["x_mm"], d["y_mm"] = (float(c) for c in mm[d["id"]])
@@ -185,7 +196,7 @@ class Measurement:
     def _start(self, reference: np.ndarray) -> None:
         cfg = self.config
         if cfg.extensometer is not None:
-            pts = np.array([cfg.extensometer.point_a, cfg.extensometer.point_b], dtype=np.float64)
+            pts = np.vstack(self._ext_bands)
             self._ext = SubsetTracker(reference, pts, subset_size=cfg.extensometer.subset_size,
                                       shape_function=cfg.shape_function,
                                       search_radius=cfg.search_radius)
@@ -199,6 +210,42 @@ class Measurement:
                                            search_radius=cfg.search_radius)
         self._dots = DotTracker(cfg.dots, self.mapping) if cfg.dots is not None else None
         self._started = True
+
+    @property
+    def _ext_bands(self) -> tuple[np.ndarray, np.ndarray]:
+        """The points tracked for each gauge mark: the mark, or the band across it."""
+        ext = self.config.extensometer
+        marks = np.array([ext.point_a, ext.point_b], dtype=np.float64)
+        if ext.band is None:
+            return marks[:1], marks[1:]
+        angle = float(np.degrees(np.arctan2(*(marks[1] - marks[0])[::-1])))
+        return tuple(gauge_band_points(m, half_length=ext.band.half_length_px,
+                                       half_width=ext.band.half_width_px, step=ext.band.step_px,
+                                       angle_deg=angle) for m in marks)
+
+    def _mark_displacements(self, r) -> tuple[np.ndarray, np.ndarray, list[int]]:
+        """Displacements of the two marks (NaN unless every tracked point of a single-subset
+        extensometer converged, or at least half of each band's points did)."""
+        band_a, band_b = self._ext_bands
+        marks = (np.asarray(self.config.extensometer.point_a, float),
+                 np.asarray(self.config.extensometer.point_b, float))
+        conv = r.status == PointStatus.CONVERGED
+        out, used = [], []
+        for mark, sl in zip(marks, (slice(0, len(band_a)), slice(len(band_a), None))):
+            c = conv[sl]
+            if c.mean() < (1.0 if len(c) == 1 else 0.5):
+                out.append(np.array([np.nan, np.nan]))
+                used.append(int(c.sum()))
+                continue
+            u, v = np.where(c, r.u[sl], np.nan), np.where(c, r.v[sl], np.nan)
+            s2 = r.sigma_u[sl] ** 2 + r.sigma_v[sl] ** 2
+            # weighted by each subset's own uncertainty; equal weights where none is stated
+            # (a single subset, or the reference frame against itself: zero residual)
+            w = 1.0 / s2 if len(c) > 1 and np.all(s2[c] > 0) else None
+            d, n = mark_displacement(r.points[sl], u, v, mark, weights=w)
+            out.append(d)
+            used.append(n)
+        return out[0], out[1], used
 
     def coverage_warnings(self) -> list[str]:
         """Where the measurement lies outside the calibrated area (extrapolated lens model)."""
@@ -228,9 +275,10 @@ class Measurement:
         ext = None
         if self._ext is not None:
             r = self._ext.track(frame.image)
-            ok = bool(np.all(r.status == PointStatus.CONVERGED))
-            a, b = r.points
-            da, db = np.array([r.u[0], r.v[0]]), np.array([r.u[1], r.v[1]])
+            a = np.asarray(self.config.extensometer.point_a, float)
+            b = np.asarray(self.config.extensometer.point_b, float)
+            da, db, used = self._mark_displacements(r)
+            ok = bool(np.all(np.isfinite(np.r_[da, db])))
             strain = extensometer_strain(a, b, da, db) if ok else None
             if ok and self.mapping is not None:
                 # the strain in mm on the specimen plane: free of lens distortion and perspective
@@ -242,8 +290,12 @@ class Measurement:
                    "current_a": (a + da).tolist(), "current_b": (b + db).tolist(),
                    "l0_px": float(np.hypot(*(b - a))),
                    "length_px": float(np.hypot(*((b + db) - (a + da)))) if ok else None,
-                   "strain": strain, "zncc": [float(z) for z in r.zncc],
-                   "status": "converged" if ok else "lost"}
+                   "strain": strain, "status": "converged" if ok else "lost",
+                   # per mark: its subset's ZNCC, or the median over its band
+                   "zncc": [float(np.nanmedian(z)) if np.isfinite(z).any() else float("nan")
+                            for z in np.split(r.zncc, [len(self._ext_bands[0])])]}
+            if self.config.extensometer.band is not None:
+                ext["band_points_used"] = used
             if ok and self.mapping is not None:
                 ext.update(l0_mm=l0_mm, length_mm=length_mm)
         if self._grid is not None:

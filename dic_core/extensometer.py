@@ -81,6 +81,87 @@ def extensometer_strains(points, u, v) -> tuple[float, float]:
     return ax, tr
 
 
+def gauge_band_points(mark, *, half_length: float, half_width: float, step: float,
+                      angle_deg: float = 0.0) -> np.ndarray:
+    """Points of a band across the specimen at one gauge mark, to be tracked together.
+
+    Two subsets, one per mark, carry the whole measurement's noise; a band of subsets across
+    the specimen at each mark averages it down by about the square root of the independent
+    area (see :func:`mark_displacement`). The band is symmetric about the mark.
+
+    Parameters
+    ----------
+    mark : (x, y)
+        The gauge mark, px.
+    half_length, half_width : float
+        Half-extent of the band along and across the gauge line, px (``half_length`` 0: one
+        row across). Keep ``half_width`` plus half a subset inside the specimen's edges.
+    step : float
+        Spacing of the points, px.
+    angle_deg : float
+        Direction of the gauge line from +x (as :func:`extensometer_points`).
+
+    Returns
+    -------
+    (N, 2) array of points, the mark itself among them.
+    """
+    if step <= 0 or half_length < 0 or half_width < 0:
+        raise ValueError(f"step must be > 0 and the half-extents >= 0 px, got step {step}, "
+                         f"half_length {half_length}, half_width {half_width}")
+    along = step * np.arange(-np.floor(half_length / step), np.floor(half_length / step) + 1)
+    across = step * np.arange(-np.floor(half_width / step), np.floor(half_width / step) + 1)
+    s, n = np.meshgrid(along, across)
+    t = np.deg2rad(angle_deg)
+    d = np.array([np.cos(t), np.sin(t)])
+    nrm = np.array([-d[1], d[0]])
+    return np.asarray(mark, dtype=np.float64) + s.reshape(-1, 1) * d + n.reshape(-1, 1) * nrm
+
+
+def mark_displacement(points, u, v, mark, *, weights=None) -> tuple[np.ndarray, int]:
+    """Displacement of a gauge mark from the tracked points of its band.
+
+    An affine field ``u = u0 + (x - mark) . grad u`` (and ``v``) is fitted by (weighted) least
+    squares to the band's displacements and evaluated at the mark: exact for any field linear
+    over the band, to second order otherwise (the band is symmetric about the mark), and the
+    noise of one subset divided by about the square root of the number of independent subsets.
+
+    Parameters
+    ----------
+    points : (N, 2)
+        Band points in the reference image (:func:`gauge_band_points`), px.
+    u, v : (N,)
+        Their displacements, px; NaN (not converged) points are left out.
+    mark : (x, y)
+        The gauge mark, px.
+    weights : (N,), optional
+        E.g. ``1 / sigma^2`` from each point's uncertainty; default equal.
+
+    Returns
+    -------
+    ((u, v) at the mark, number of points used); NaNs when fewer than 3 non-collinear points.
+    """
+    p = np.asarray(points, dtype=np.float64) - np.asarray(mark, dtype=np.float64)
+    u = np.asarray(u, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    w = np.ones(len(p)) if weights is None else np.asarray(weights, dtype=np.float64)
+    ok = np.isfinite(u) & np.isfinite(v) & np.isfinite(w) & (w > 0)
+    n = int(ok.sum())
+    nan = np.array([np.nan, np.nan])
+    if n == 1 and np.allclose(p[ok], 0.0):
+        return np.array([u[ok][0], v[ok][0]]), 1  # a single subset on the mark
+    if n < 3:
+        return nan, n
+    X = np.c_[np.ones(n), p[ok]]
+    if np.linalg.matrix_rank(X) < 3:
+        # a single row (along or across): fit along the row only
+        X = X[:, :2] if np.ptp(p[ok, 0]) > np.ptp(p[ok, 1]) else X[:, [0, 2]]
+        if np.linalg.matrix_rank(X) < 2:
+            return np.array([np.average(u[ok], weights=w[ok]), np.average(v[ok], weights=w[ok])]), n
+    sw = np.sqrt(w[ok])[:, None]
+    sol, *_ = np.linalg.lstsq(X * sw, np.c_[u[ok], v[ok]] * sw, rcond=None)
+    return sol[0], n
+
+
 def virtual_strain_gauge(points, u, v, *, inside, measure: str = "green-lagrange"):
     """Mean strain over an area: an affine displacement field fitted to the points inside.
 

@@ -283,3 +283,31 @@ def test_perspective_free_centres_on_an_oblique_plane(calibration_set):
         fixed.append(np.linalg.norm(m.mm_to_px([centre_on_plane(d, m)])[0] - truth[k]))
     assert len(raw) == 4
     assert max(raw) > 0.03 and max(fixed) < 0.02
+
+
+def test_daemon_dot_targets_in_mm_are_perspective_free(calibration_set):
+    """The daemon's dot tracker with a calibration reports each dot's centre on the plane from
+    its fitted edge (as ``strainwatch targets`` does), and pair distances in mm to truth."""
+    from daemon.config import DotsConfig
+    from daemon.measurement import DotTracker
+
+    _, _, cal = calibration_set
+    oblique = plane_pose(distance_mm=550, tilt_y_deg=45)
+    bdet = detect_board(render_plane(CAMERA, pose_on_plane(oblique, offset_mm=(-80, -50)), BOARD,
+                                     supersample=2), SPEC)
+    m = plane_from_board(bdet, SPEC, cal)
+    centres = np.array([[-40.0, -30.0], [40.0, -30.0], [40.0, 30.0], [-40.0, 30.0]])
+    img = render_plane(CAMERA, oblique, DotPlate(centres_mm=centres, radius_mm=5), supersample=2)
+    tracker = DotTracker(DotsConfig(pairs=[[0, 1], [1, 2], [0, 2]]), mapping=m)
+    dots, pairs = tracker.measure(img)
+    expected = {(round(d.x_px, 6), round(d.y_px, 6)): centre_on_plane(d, m) for d in segment_dots(img)}
+    assert len(dots) == 4
+    for d in dots:
+        np.testing.assert_allclose([d["x_mm"], d["y_mm"]],
+                                   expected[(round(d["x"], 6), round(d["y"], 6))], atol=1e-9)
+    true = {(0, 1): 80.0, (1, 2): 60.0, (0, 2): 100.0}
+    for p in pairs:
+        # identities are in reading order; match each pair to the true distance it spans (the
+        # issue's bar is 0.05 % of the field of view, ~0.25 mm here; the plane fit gives ~0.03)
+        assert min(abs(p["reference_mm"] - t) for t in true.values()) < 0.05, p
+        assert p["strain"] == pytest.approx(0.0, abs=1e-12)

@@ -1,0 +1,83 @@
+"""Gauge-mark bands: a band of subsets across the specimen at each mark, each mark's
+displacement an affine fit over its band. Known answers in dic_core, then the daemon's
+extensometer on synthetic images of exactly known strain, band against single subsets."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from daemon.config import TrackingConfig
+from daemon.load_history import LoadAtFrame
+from daemon.measurement import Measurement
+from dic_core import synthetic
+from dic_core.extensometer import gauge_band_points, mark_displacement
+from drivers.base import Frame
+
+
+def test_band_points_are_symmetric_about_the_mark_and_follow_the_gauge_line():
+    p = gauge_band_points((100.0, 50.0), half_length=10, half_width=30, step=10)
+    assert len(p) == 3 * 7
+    assert p.mean(axis=0) == pytest.approx([100.0, 50.0])
+    assert np.any(np.all(p == [100.0, 50.0], axis=1))
+    assert np.ptp(p[:, 0]) == 20 and np.ptp(p[:, 1]) == 60
+    turned = gauge_band_points((0.0, 0.0), half_length=0, half_width=20, step=10, angle_deg=90)
+    np.testing.assert_allclose(turned[:, 1], 0.0, atol=1e-12)  # across a vertical gauge: along x
+    with pytest.raises(ValueError, match="step must be > 0"):
+        gauge_band_points((0, 0), half_length=5, half_width=5, step=0)
+
+
+def test_mark_displacement_is_exact_for_a_linear_field_and_skips_lost_points():
+    p = gauge_band_points((200.0, 80.0), half_length=15, half_width=45, step=15)
+    u = 0.3 + 0.002 * (p[:, 0] - 200) - 0.001 * (p[:, 1] - 80)
+    v = -0.1 + 0.0005 * (p[:, 1] - 80)
+    u[[0, 5]] = np.nan  # not converged: left out, and the fit stays exact
+    d, n = mark_displacement(p, u, v, (200.0, 80.0))
+    assert n == len(p) - 2
+    np.testing.assert_allclose(d, [0.3, -0.1], atol=1e-12)
+    # one column across the specimen (rank-deficient in x): still exact
+    col = gauge_band_points((10.0, 10.0), half_length=0, half_width=30, step=10)
+    d, n = mark_displacement(col, 1 + 0.01 * (col[:, 1] - 10), np.full(len(col), 2.0), (10, 10))
+    np.testing.assert_allclose(d, [1.0, 2.0], atol=1e-12)
+    d, n = mark_displacement(col[:2], [1, 1], [2, 2], (10, 10))
+    assert n == 2 and np.all(np.isnan(d))
+
+
+def test_mark_displacement_averages_noise_down():
+    rng = np.random.default_rng(0)
+    p = gauge_band_points((0.0, 0.0), half_length=0, half_width=60, step=10)  # 13 points
+    errs = [mark_displacement(p, rng.normal(0, 0.01, len(p)), rng.normal(0, 0.01, len(p)),
+                              (0, 0))[0][0] for _ in range(2000)]
+    # an affine fit across: the intercept's std is sigma / sqrt(n) for a symmetric band
+    assert np.std(errs) == pytest.approx(0.01 / np.sqrt(len(p)), rel=0.08)
+
+
+def _run(tracking: dict, strains, *, seed=3):
+    """The daemon's Measurement over synthetic frames of a horizontal strip stretched by each
+    of ``strains`` about x = 320; returns the measured extensometer results."""
+    shape = (240, 640)
+    pattern = synthetic.make_speckle(shape[1], shape[0], seed=seed)
+    rng = np.random.default_rng(seed)
+    m = Measurement(TrackingConfig.model_validate(tracking))
+    out = []
+    for k, e in enumerate([0.0, *strains]):
+        deformation = None if e == 0 else synthetic.UniformStrain(exx=e, centre=(320.0, 120.0))
+        img = synthetic.render(pattern, shape, deformation, noise_sigma=2.0, rng=rng)
+        res = m.measure(Frame(index=k, host_time=float(k), image=img),
+                        LoadAtFrame(None, None, "none", None), test_time=float(k))
+        out.append(res.extensometer)
+    return out[1:]
+
+
+def test_daemon_band_extensometer_measures_the_known_strain_with_less_noise():
+    strains = np.linspace(2e-4, 2e-3, 14)
+    single = {"extensometer": {"point_a": [120, 120], "point_b": [520, 120], "subset_size": 41}}
+    band = {"extensometer": {"point_a": [120, 120], "point_b": [520, 120], "subset_size": 41,
+                             "band": {"half_length_px": 20, "half_width_px": 60, "step_px": 20}}}
+    e_single = np.array([r["strain"] for r in _run(single, strains)]) - strains
+    results = _run(band, strains)
+    e_band = np.array([r["strain"] for r in results]) - strains
+    assert all(r["band_points_used"] == [21, 21] and r["status"] == "converged" for r in results)
+    assert np.abs(e_band).max() < 2e-5  # 400 px gauge, 41-px subsets, noise sigma 2
+    rms_single, rms_band = np.sqrt(np.mean(e_single ** 2)), np.sqrt(np.mean(e_band ** 2))
+    # 3 x 7 overlapping subsets cover ~4.5 times one subset's area: ~2x less noise expected
+    assert rms_band < 0.7 * rms_single, (rms_band, rms_single)
