@@ -265,16 +265,22 @@ def test_fixed_and_two_point_scales():
         fixed_scale_mapping(0.0)
 
 
-def test_perspective_free_centres_on_an_oblique_plane(calibration_set):
-    """Seen at 45 degrees, the image ellipse's centre misses the dot centre by ~0.05 px;
-    fitting the edge mapped onto the plane removes that."""
-    _, _, cal = calibration_set
+def _oblique_dots(cal):
+    """Four 10 mm dots 80 x 60 mm apart on a plate seen at 45 degrees, and its plane mapping
+    from a board lying on it: (mapping, pose, centres in plate mm, image)."""
     oblique = plane_pose(distance_mm=550, tilt_y_deg=45)
     bdet = detect_board(render_plane(CAMERA, pose_on_plane(oblique, offset_mm=(-80, -50)), BOARD,
                                      supersample=2), SPEC)
     m = plane_from_board(bdet, SPEC, cal)
     centres = np.array([[-40.0, -30.0], [40.0, -30.0], [40.0, 30.0], [-40.0, 30.0]])
     img = render_plane(CAMERA, oblique, DotPlate(centres_mm=centres, radius_mm=5), supersample=2)
+    return m, oblique, centres, img
+
+
+def test_perspective_free_centres_on_an_oblique_plane(calibration_set):
+    """Seen at 45 degrees, the image ellipse's centre misses the dot centre by ~0.05 px;
+    fitting the edge mapped onto the plane removes that."""
+    m, oblique, centres, img = _oblique_dots(calibration_set[2])
     truth = project(CAMERA, oblique, centres)
     raw, fixed = [], []
     for d in segment_dots(img):
@@ -291,13 +297,7 @@ def test_daemon_dot_targets_in_mm_are_perspective_free(calibration_set):
     from daemon.config import DotsConfig
     from daemon.measurement import DotTracker
 
-    _, _, cal = calibration_set
-    oblique = plane_pose(distance_mm=550, tilt_y_deg=45)
-    bdet = detect_board(render_plane(CAMERA, pose_on_plane(oblique, offset_mm=(-80, -50)), BOARD,
-                                     supersample=2), SPEC)
-    m = plane_from_board(bdet, SPEC, cal)
-    centres = np.array([[-40.0, -30.0], [40.0, -30.0], [40.0, 30.0], [-40.0, 30.0]])
-    img = render_plane(CAMERA, oblique, DotPlate(centres_mm=centres, radius_mm=5), supersample=2)
+    m, _, _, img = _oblique_dots(calibration_set[2])
     tracker = DotTracker(DotsConfig(pairs=[[0, 1], [1, 2], [0, 2]]), mapping=m)
     dots, pairs = tracker.measure(img)
     expected = {(round(d.x_px, 6), round(d.y_px, 6)): centre_on_plane(d, m) for d in segment_dots(img)}
