@@ -24,8 +24,11 @@ TARGET_REL = 0.005
 ISO_ABS_UM = 1.5  # ISO 9513 class 0.5: 0.5 % of reading or 1.5 um, whichever is larger
 
 
-def run(mode: str, n_frames: int, subset: int, seed: int = 1, band=None) -> dict:
-    """``band``: None (one subset per mark) or (half_length, half_width, step) px."""
+def run(mode: str, n_frames: int, subset: int, seed: int = 1, band=None,
+        reference_frames: int = 1) -> dict:
+    """``band``: None (one subset per mark) or (half_length, half_width, step) px;
+    ``reference_frames``: the reference is the mean of that many frames of the specimen at rest
+    (each with its own noise), as the daemon's ``tracking.reference_frames`` does."""
     model = TensileTestModel(seed=seed)
     camera = SimulatedCamera(model, TestClock(t0=0.0, speed=1.0), mode=mode, noise_sigma=2.0, seed=seed)
     xa, xb = model.gauge_marks
@@ -49,7 +52,10 @@ def run(mode: str, n_frames: int, subset: int, seed: int = 1, band=None) -> dict
     for k, t in enumerate(times):
         img = camera.render(float(t), rng=camera.frame_rng(k))
         if tracker is None:
-            tracker = SubsetTracker(img, points, subset_size=subset)
+            extra = [camera.render(float(t), rng=camera.frame_rng(10_000 + j))
+                     for j in range(reference_frames - 1)]
+            reference = np.mean([img, *extra], axis=0) if extra else img
+            tracker = SubsetTracker(reference, points, subset_size=subset)
             continue
         t0 = time.perf_counter()
         r = tracker.track(img)
@@ -66,7 +72,8 @@ def run(mode: str, n_frames: int, subset: int, seed: int = 1, band=None) -> dict
         true = model.extensometer_strain(xa, xb, float(t))
         rows.append((t, true, meas))
     a = np.array(rows, dtype=float)
-    return {"mode": mode, "subset": subset, "band": band, "points": len(points), "t": a[:, 0], "true": a[:, 1], "meas": a[:, 2],
+    return {"mode": mode, "subset": subset, "band": band, "points": len(points),
+            "reference_frames": reference_frames, "t": a[:, 0], "true": a[:, 1], "meas": a[:, 2],
             "l0_mm": l0_mm, "uts": model.uts_strain, "track_ms": 1e3 * np.median(track_s)}
 
 
@@ -104,6 +111,8 @@ def report(res: dict) -> None:
     iso = ISO_ABS_UM * 1e-3 / res["l0_mm"]
     where = ("one per mark" if res["band"] is None else
              f"{res['points'] // 2} per mark in a band +-{res['band'][0]:g} x +-{res['band'][1]:g} px")
+    if res["reference_frames"] > 1:
+        where += f", reference the mean of {res['reference_frames']} frames at rest"
     print(f"\n== render mode {res['mode']}, extensometer subsets {res['subset']} px ({where}), "
           f"L0 {res['l0_mm']:.1f} mm, median track {res['track_ms']:.1f} ms/frame, lost {lost} ==")
     print(f"{'range':32s} {'n':>4s} {'max |rel|':>10s} {'median':>8s} {'max |abs|':>10s} "
@@ -131,6 +140,9 @@ def main() -> None:
     p.add_argument("--subset", type=int, default=51)
     p.add_argument("--band", default="", help="half_length,half_width,step px (e.g. 45,45,15): "
                    "a band of subsets at each mark instead of one")
+    p.add_argument("--reference-frames", type=int, default=1,
+                   help="average this many frames at rest into the reference "
+                   "(tracking.reference_frames)")
     args = p.parse_args()
     band = tuple(float(x) for x in args.band.split(",")) if args.band else None
     b = strain_noise_bounds(TensileTestModel(seed=1), args.subset)
@@ -141,7 +153,8 @@ def main() -> None:
           f"0.5 % of a mid-elastic reading ({1e6 * e_mid:.0f} ue) is {1e6 * TARGET_REL * e_mid:.1f} ue: "
           "within reach of no single-frame estimator above that bound.")
     for mode in args.modes.split(","):
-        report(run(mode, args.frames, args.subset, band=band))
+        report(run(mode, args.frames, args.subset, band=band,
+                   reference_frames=args.reference_frames))
 
 
 if __name__ == "__main__":

@@ -26,6 +26,9 @@ tracking:
     step: 40
     subset_size: 31
   search_radius: 40
+  # the reference is the mean of the first 8 frames while the specimen is at rest (start
+  # strainwatch before the machine); it stops early, with an event, once the specimen moves
+  reference_frames: 8
 
 recording:
   image_format: png     # lossless, for re-analysis

@@ -134,6 +134,13 @@ class TrackingConfig(_Strict):
     dots: DotsConfig | None = None
     search_radius: int = Field(default=40, ge=2, le=400)
     shape_function: Literal["affine", "quadratic"] = "affine"
+    #: Frames of the specimen at rest averaged into the reference image (1: the first frame
+    #: alone). The reference's own noise is in every later strain as a constant offset; the mean
+    #: of 8 frames removes most of it (bench/extensometer.py --reference-frames). Collection
+    #: stops, with an event, at the first frame where a tracked point has moved more than
+    #: ``reference_rest_px`` (the test has started): start strainwatch before the machine.
+    reference_frames: int = Field(default=1, ge=1, le=200)
+    reference_rest_px: float = Field(default=0.05, gt=0)
 
 
 class RecordingConfig(_Strict):

@@ -180,6 +180,17 @@ class DotTracker:
         return dots, out
 
 
+def _largest_motion(r) -> float:
+    """The largest displacement of a converged point in ``r``, px (infinite when points were
+    tracked but none converged: nothing shows the specimen at rest)."""
+    ok = r.status == PointStatus.CONVERGED
+    if len(ok) == 0:
+        return 0.0
+    if not ok.any():
+        return float("inf")
+    return float(np.max(np.hypot(r.u[ok], r.v[ok])))
+
+
 class Measurement:
     """Holds the reference and trackers of one run; ``measure`` is called once per analysed frame."""
 
@@ -192,6 +203,12 @@ class Measurement:
         self._grid_points = np.empty((0, 2))
         self._dots: DotTracker | None = None
         self._started = False
+        self._ref_sum: np.ndarray | None = None  # frames at rest, summed while collecting
+        self._ref_frames: list[int] = []
+        self._ref_in_use = 1  # frames averaged into the trackers' current reference
+        self._collecting = False
+        #: Messages for the run's event log (the reference frames used); the caller drains it.
+        self.notes: list[str] = []
 
     def _start(self, reference: np.ndarray) -> None:
         cfg = self.config
@@ -210,6 +227,34 @@ class Measurement:
                                            search_radius=cfg.search_radius)
         self._dots = DotTracker(cfg.dots, self.mapping) if cfg.dots is not None else None
         self._started = True
+        self._ref_sum = np.asarray(reference, dtype=np.float64).copy()
+        self._collecting = cfg.reference_frames > 1 and (self._ext is not None or self._grid is not None)
+
+    def _collect_reference(self, frame: Frame, moved_px: float) -> None:
+        """Add a frame at rest to the reference mean; switch the trackers to the mean when
+        enough frames are in, or when the specimen has started to move."""
+        n_wanted = self.config.reference_frames
+        at_rest = moved_px <= self.config.reference_rest_px
+        if at_rest:
+            self._ref_sum += frame.image
+            self._ref_frames.append(frame.index)
+        if at_rest and len(self._ref_frames) < n_wanted:
+            return
+        self._collecting = False
+        if not at_rest:
+            self.notes.append(f"reference: frame {frame.index} has moved {moved_px:.3f} px "
+                              f"(limit {self.config.reference_rest_px} px) after "
+                              f"{len(self._ref_frames)} of {n_wanted} frames at rest")
+        if len(self._ref_frames) < 2:
+            return
+        mean = self._ref_sum / len(self._ref_frames)
+        for tracker in (self._ext, self._grid):
+            if tracker is not None:
+                tracker.reset_reference(mean)
+        self._ref_in_use = len(self._ref_frames)
+        self.notes.append(f"reference: the mean of {len(self._ref_frames)} frames at rest "
+                          f"(frames {self._ref_frames[0]}..{self._ref_frames[-1]}) from frame "
+                          f"{frame.index + 1} on")
 
     @property
     def _ext_bands(self) -> tuple[np.ndarray, np.ndarray]:
@@ -266,15 +311,22 @@ class Measurement:
         """Make the next measured frame the new reference (``strainwatch ctl reference``)."""
         self._ext = self._grid = self._dots = None
         self._started = False
+        self._ref_frames = []
 
     def measure(self, frame: Frame, load: LoadAtFrame, *, test_time: float,
                 tare_n: float = 0.0) -> FrameMeasurement:
         """Measure one frame; ``load_n`` in the result is net of ``tare_n``."""
-        if not self._started:
+        first = not self._started
+        if first:
             self._start(frame.image)
+            self._ref_frames = [frame.index]
+            self._ref_in_use = 1
+        n_reference = self._ref_in_use  # frames in the reference this frame is measured against
         ext = None
+        moved = 0.0  # the largest displacement of a tracked point, px (for the rest check)
         if self._ext is not None:
             r = self._ext.track(frame.image)
+            moved = max(moved, _largest_motion(r))
             a = np.asarray(self.config.extensometer.point_a, float)
             b = np.asarray(self.config.extensometer.point_b, float)
             da, db, used = self._mark_displacements(r)
@@ -296,10 +348,13 @@ class Measurement:
                             for z in np.split(r.zncc, [len(self._ext_bands[0])])]}
             if self.config.extensometer.band is not None:
                 ext["band_points_used"] = used
+            if self.config.reference_frames > 1:
+                ext["reference_frames"] = n_reference
             if ok and self.mapping is not None:
                 ext.update(l0_mm=l0_mm, length_mm=length_mm)
         if self._grid is not None:
             g = self._grid.track(frame.image)
+            moved = max(moved, _largest_motion(g))
             pts, u, v, zncc, status = g.points, g.u, g.v, g.zncc, g.status
         else:
             pts = self._grid_points
@@ -308,6 +363,8 @@ class Measurement:
         dots = dot_pairs = None
         if self._dots is not None:
             dots, dot_pairs = self._dots.measure(frame.image)
+        if self._collecting and not first:
+            self._collect_reference(frame, moved)
         return FrameMeasurement(frame=frame.index, host_time=frame.host_time, test_time=test_time,
                                 device_time=frame.device_time,
                                 load_n=None if load.load_n is None else load.load_n - tare_n,

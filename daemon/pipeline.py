@@ -232,6 +232,8 @@ class Run:
                     raise
                 continue
             failures = 0
+            while self.measurement.notes:
+                self.event("reference", "tracker", self.measurement.notes.pop(0))
             self.summary.frames_analysed += 1
             if result.extensometer is not None:
                 self._last["strain"] = result.extensometer["strain"]

@@ -81,3 +81,50 @@ def test_daemon_band_extensometer_measures_the_known_strain_with_less_noise():
     rms_single, rms_band = np.sqrt(np.mean(e_single ** 2)), np.sqrt(np.mean(e_band ** 2))
     # 3 x 7 overlapping subsets cover ~4.5 times one subset's area: ~2x less noise expected
     assert rms_band < 0.7 * rms_single, (rms_band, rms_single)
+
+
+def _run_with_rest(tracking: dict, rest_frames: int, strains, *, seed=6):
+    """As :func:`_run`, with ``rest_frames`` frames of the specimen at rest first (each with its
+    own noise); returns the Measurement and its extensometer results after the rest."""
+    shape = (240, 640)
+    pattern = synthetic.make_speckle(shape[1], shape[0], seed=seed)
+    rng = np.random.default_rng(seed)
+    m = Measurement(TrackingConfig.model_validate(tracking))
+    out = []
+    for k, e in enumerate([0.0] * rest_frames + list(strains)):
+        deformation = None if e == 0 else synthetic.UniformStrain(exx=e, centre=(320.0, 120.0))
+        img = synthetic.render(pattern, shape, deformation, noise_sigma=2.0, rng=rng)
+        out.append(m.measure(Frame(index=k, host_time=float(k), image=img),
+                             LoadAtFrame(None, None, "none", None), test_time=float(k)).extensometer)
+    return m, out[rest_frames:]
+
+
+def test_reference_averaged_over_frames_at_rest_removes_its_noise_offset():
+    ext = {"point_a": [120, 120], "point_b": [520, 120], "subset_size": 41}
+    strains = np.linspace(2e-4, 1e-3, 8)
+    errors = {}
+    for n in (1, 8):
+        # 20 seeds: the reference's noise is a constant offset per run, so it shows across runs
+        offsets = []
+        for seed in range(20):
+            m, res = _run_with_rest({"extensometer": ext, "reference_frames": n}, 8, strains,
+                                    seed=seed)
+            offsets.append(np.mean([r["strain"] for r in res] - strains))
+            if n == 8:
+                assert [r["reference_frames"] for r in res] == [8] * len(res)
+                assert m.notes == ["reference: the mean of 8 frames at rest (frames 0..7) from "
+                                   "frame 8 on"]
+        errors[n] = np.sqrt(np.mean(np.square(offsets)))
+    # the offset is the reference's noise (plus the 8 measured frames' own, averaged): with 8
+    # frames averaged into the reference the ideal ratio is 0.47; measured 0.53 for these seeds
+    assert errors[8] < 0.6 * errors[1], errors
+
+
+def test_reference_collection_stops_when_the_specimen_moves():
+    ext = {"point_a": [120, 120], "point_b": [520, 120], "subset_size": 41}
+    m, res = _run_with_rest({"extensometer": ext, "reference_frames": 10}, 3, [2e-3, 3e-3, 4e-3])
+    assert "has moved" in m.notes[0] and "after 3 of 10 frames at rest" in m.notes[0]
+    assert m.notes[1].startswith("reference: the mean of 3 frames at rest (frames 0..2)")
+    # the frame that moved was measured against the first frame; the ones after, the mean
+    assert [r["reference_frames"] for r in res] == [1, 3, 3]
+    np.testing.assert_allclose([r["strain"] for r in res], [2e-3, 3e-3, 4e-3], atol=2e-5)
