@@ -8,7 +8,8 @@ Prints each figure (median of the repeats) beside its target:
 - for each polled twin (a separate process on a real pty, paced at its baud rate): the query
   round trip and the error of the midpoint stamp against the moment the twin measured, against
   half the round trip;
-- for each streaming twin: how late the receipt stamp is, against the line's wire time.
+- for each streaming twin: how late the stamp is (receipt less the line's wire time), against
+  the wire time that the stamp on receipt carried before.
 """
 from __future__ import annotations
 
@@ -102,14 +103,14 @@ def main() -> None:
                   f"({5e2 * rtt:.2f} ms; every poll is within half of its own round trip)")
         else:
             baud = DEVICES[device].default_baud
-            print(f"  {device:20s} stream: receipt stamp late by median {1e3 * np.median(late):.3f}"
-                  f" ms, p95 {1e3 * np.percentile(late, 95):.3f} ms; floor: the line's wire time "
-                  f"at {baud} baud (~{1e4 / baud:.3f} ms a byte)"
-                  + ("; the daemon's clock fit on millis() removes it" if device == "hx711" else ""))
+            wire = 1e4 * (len(DEVICES[device].reading(1.0, device_ms=1000, changed_unit=False))) / baud
+            print(f"  {device:20s} stream: stamp late by median {1e3 * np.median(late):.3f}"
+                  f" ms, p95 {1e3 * np.percentile(late, 95):.3f} ms (wire time of a line at {baud} "
+                  f"baud, {wire:.2f} ms, taken off; target: well below it)")
     fits = [arduino_clock_fit() for _ in range(args.repeats)]
     print(f"  hx711 millis() clock fit: median |error| {1e3 * statistics.median(f[0] for f in fits):.3f}"
-          f" ms against receipt stamps late by {1e3 * statistics.median(f[1] for f in fits):.3f} ms;"
-          f" target: below the receipt error (millis() itself resolves 1 ms)")
+          f" ms against wire-corrected stamps late by {1e3 * statistics.median(f[1] for f in fits):.3f}"
+          f" ms; target: below their error (millis() itself resolves 1 ms)")
 
 
 if __name__ == "__main__":

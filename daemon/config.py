@@ -38,6 +38,11 @@ class LoadConfig(_Strict):
     rate_hz: float = Field(default=50.0, gt=0, le=2000,
                            description="polls per second for a polled device (mark10, imada, "
                                        "omega-dp41); lines per second of a simulated source")
+    paced: bool = Field(default=True,
+                        description="the device's bytes reach the port at the baud rate (RS-232, "
+                                    "USB-serial adapters): streamed lines are stamped when they "
+                                    "started on the wire, not on receipt; false for native-USB "
+                                    "devices whose baud rate is nominal")
     garbage_rate: float = Field(default=0.0, ge=0, le=1, description="simulated sources only")
     unplug_after_s: float | None = Field(default=None, gt=0, description="simulated fault knob")
 

@@ -161,7 +161,8 @@ def execute(config: RunConfig, *, out_dir: Path, sink: Sink, max_frames: int | N
                                     profile=config.load.profile, rig=rig,
                                     rate_hz=config.load.rate_hz,
                                     garbage_rate=config.load.garbage_rate,
-                                    unplug_after_s=config.load.unplug_after_s)
+                                    unplug_after_s=config.load.unplug_after_s,
+                                    paced=config.load.paced)
     except (DeviceError, ValueError) as err:  # a device URL or model field the config got wrong
         print(f"strainwatch: {err}", file=sys.stderr)
         return 2

@@ -48,6 +48,11 @@ class LineFramer:
     def pending(self) -> bytes:
         return bytes(self._buf)
 
+    @property
+    def buffered(self) -> int:
+        """Bytes held after the line last yielded (they reached the port after it)."""
+        return len(self._buf)
+
     def feed(self, data: bytes) -> Iterator[tuple[bytes, bool]]:
         self._buf += data
         term = self.terminator
@@ -131,8 +136,13 @@ class LineReader:
         self._seen_good = False
         self._bad_since_connect = 0
 
-    def feed(self, data: bytes, host_time: float) -> list[LineOutcome]:
+    def feed(self, data: bytes, host_time: float, *, byte_time_s: float = 0.0) -> list[LineOutcome]:
+        """Lines completed by ``data``, read at ``host_time``. With ``byte_time_s`` (the wire
+        time of one byte, ``10 / baud`` for 8N1) each line is stamped when its first byte went
+        on the wire: ``host_time`` less its own bytes and the bytes that followed it in ``data``
+        -- for a device that prints right after it measures, the moment of measurement."""
         out: list[LineOutcome] = []
+        term = len(self.profile.terminator)
         for raw, overlong in self.framer.feed(data):
             if overlong:
                 self.counters.lines += 1
@@ -143,7 +153,8 @@ class LineReader:
             if not raw.strip():
                 continue  # blank lines (CRLF split as CR, LF) are not lines
             self.counters.lines += 1
-            out.append(self._classify(raw, host_time))
+            on_wire = (self.framer.buffered + len(raw) + term) * byte_time_s
+            out.append(self._classify(raw, host_time - on_wire))
         return out
 
     def _classify(self, raw: bytes, host_time: float) -> LineOutcome:

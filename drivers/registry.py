@@ -158,14 +158,15 @@ def open_camera(url: str, *, rig=None) -> Camera:
 
 def open_load_source(url: str, *, baudrate: int | None = None, profile: str = "strainwatch-sim",
                      rig=None, rate_hz: float = 50.0, garbage_rate: float = 0.0,
-                     unplug_after_s: float | None = None) -> LoadSource:
+                     unplug_after_s: float | None = None, paced: bool = True) -> LoadSource:
     """A load source for ``url`` (not yet opened).
 
     ``sim://utm`` is the simulated UTM; ``sim://mark10``, ``sim://imada``, ``sim://omega-dp41``,
     ``sim://weighing-indicator``, ``sim://hx711`` are device twins (fault knobs in the query:
     ``sim://hx711?garbage_rate=0.05&boot_s=1.5&overlong_every=50``). Anything else is a serial
     port read with ``profile`` (a name or a YAML file); a profile with a query is polled at
-    ``rate_hz``. ``baudrate`` None takes the profile's.
+    ``rate_hz``. ``baudrate`` None takes the profile's. ``paced``: see
+    :class:`drivers.serial_load.SerialLoadSource` (the twins always pace their bytes).
     """
     if url.startswith("sim://"):
         parts = urlsplit(url)
@@ -193,4 +194,5 @@ def open_load_source(url: str, *, baudrate: int | None = None, profile: str = "s
                                    unplug_after_s=unplug_after_s, **knobs)
     from drivers.serial_load import SerialLoadSource
 
-    return SerialLoadSource(url, baudrate=baudrate, profile=profile, poll_rate_hz=rate_hz)
+    return SerialLoadSource(url, baudrate=baudrate, profile=profile, poll_rate_hz=rate_hz,
+                            paced=paced)

@@ -106,6 +106,11 @@ class SerialLoadSource(LoadSource):
         Stop retrying after this long without a port (None: retry until closed).
     read_chunk_timeout : float
         Serial read timeout inside the reader thread; bounds how fast ``close`` returns.
+    paced : bool
+        Stream mode: the device's bytes reach the port at ``baudrate`` (RS-232, USB-serial
+        adapters), so each line is stamped when its first byte went on the wire, not on
+        receipt (which is later by ``10 * bytes / baud``: 3 ms for 35 bytes at 115200, 36 ms at
+        9600). False for native-USB devices whose baud rate is nominal: stamped on receipt.
     """
 
     def __init__(
@@ -122,6 +127,7 @@ class SerialLoadSource(LoadSource):
         reconnect_give_up_s: float | None = None,
         read_chunk_timeout: float = 0.05,
         max_events: int = 10000,
+        paced: bool = True,
     ) -> None:
         super().__init__()
         if queue_size < 1:
@@ -142,6 +148,7 @@ class SerialLoadSource(LoadSource):
         self.poll_rate_hz = float(poll_rate_hz)
         self.url = url
         self.baudrate = int(baudrate or self.profile.baudrate or 115200)
+        self.paced = bool(paced)
         self.dtr = dtr
         self.reconnect = reconnect
         self.reconnect_give_up_s = reconnect_give_up_s
@@ -274,9 +281,12 @@ class SerialLoadSource(LoadSource):
                          if rtt is not None else ""))
         elif "device_time" in self.profile._regex.groupindex:
             timing = "stream with device time: mapped onto the host clock by the daemon's clock fit"
+        elif self.paced:
+            timing = (f"stream: stamped when the line's first byte went on the wire (receipt less "
+                      f"{1e3 * 10 / self.baudrate:.3f} ms per byte), late by OS and USB latency")
         else:
-            timing = (f"stream: stamped on receipt, late by the line's wire time "
-                      f"({1e3 * 10 / self.baudrate:.3f} ms per byte) plus OS and USB latency")
+            timing = (f"stream, not paced: stamped on receipt, late by OS and USB latency "
+                      f"(and the line's wire time if the device does pace at the baud rate)")
         return {
             "driver": type(self).__name__,
             "port": self.url,
@@ -515,7 +525,8 @@ class SerialLoadSource(LoadSource):
                         self._last_sent, host_time, outcome.sample.raw))), host_time)
 
     def _handle_bytes(self, data: bytes, host_time: float) -> None:
-        for outcome in self._lines.feed(data, host_time):
+        byte_time = 10.0 / self.baudrate if self.paced else 0.0
+        for outcome in self._lines.feed(data, host_time, byte_time_s=byte_time):
             self._deliver(outcome, host_time)
 
     def _deliver(self, outcome: LineOutcome, host_time: float) -> None:

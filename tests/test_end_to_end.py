@@ -80,8 +80,9 @@ def test_load_at_each_frame_matches_the_simulated_truth(demo_run):
         t = r["device_time"]
         truth = float(model.load_n(t))
         # The tolerance is a timing error of 10 ms at the load rate. The loads are placed on the
-        # host clock by the device-clock fit, whose line sits on the fastest deliveries: a 35-byte
-        # line takes 3 ms on the wire at 115200 baud, and the OS adds 0.3-3 ms on a busy machine.
+        # host clock by the device-clock fit, whose line sits on the fastest deliveries (stamped
+        # when they started on the wire); the OS adds 0.3-3 ms on a busy machine, and the fit
+        # has few samples in the first second.
         rate = abs(float(model.load_n(t + 0.05)) - float(model.load_n(t - 0.05))) / 0.1 * speed
         assert abs(r["load_n"] - truth) <= 0.5 + 0.010 * rate, (r["frame"], r["load_n"], truth, rate)
         checked += 1

@@ -164,7 +164,7 @@ def test_every_fault_is_an_event_and_no_good_line_is_lost(device):
 @pytest.mark.parametrize("device", TWINS)
 def test_stamps_bracket_the_moment_of_measurement(device):
     """Poll: the midpoint stamp is within half the round trip of the measurement. Stream: the
-    receipt stamp is after the measurement by at least the line's time on the wire."""
+    stamp (receipt less the line's time on the wire) is after the measurement, by little."""
     ramp = 1000.0 if device != "imada" else 10000.0  # N/s: a printed value resolves ~1 µs..10 µs
     src = SimulatedLoadDevice(device, poll_rate_hz=50.0, ramp=ramp, duration_s=0.7,
                               rate_hz=50.0, boot_s=0.2, linger_s=0.15)
@@ -183,10 +183,15 @@ def test_stamps_bracket_the_moment_of_measurement(device):
               f"median {1e3 * np.median(lateness):+.3f} ms, max |.| {1e3 * np.abs(lateness).max():.3f}"
               f" ms (bound: half the round trip)")
     else:
+        # stamped when the line started on the wire: never before the measurement, and later
+        # only by the reader's own latency (the receipt stamp was late by the wire time too)
         wire = min(len(s.raw) + 2 for s in samples) * 10 / src.baudrate
-        assert np.all(lateness >= wire - quantum), "a line cannot arrive before it was sent"
-        print(f"\n{device} stream: receipt stamp late by median {1e3 * np.median(lateness):.3f} ms, "
-              f"p95 {1e3 * np.percentile(lateness, 95):.3f} ms (wire time {1e3 * wire:.3f} ms)")
+        assert np.all(lateness >= -quantum - 1e-4), "stamped before the device measured"
+        if wire > 5e-3:  # at 9600 baud: the receipt was late by >= 21 ms, the stamp is not
+            assert np.median(lateness) < 0.5 * wire, (np.median(lateness), wire)
+        print(f"\n{device} stream: stamp late by median {1e3 * np.median(lateness):.3f} ms, "
+              f"p95 {1e3 * np.percentile(lateness, 95):.3f} ms (wire time {1e3 * wire:.3f} ms, "
+              "taken off)")
 
 
 @pytest.mark.parametrize("device, boot_s", [("mark10", 0.0), ("hx711", 1.5)])

@@ -129,6 +129,21 @@ def test_framer_across_chunks_and_overlong():
     assert out == [(b"abc", False), (b"x" * 16, True), (b"short", False)]
 
 
+def test_paced_lines_are_stamped_when_they_started_on_the_wire():
+    """Two readings and half of a third read at once at t = 10 s, 1 ms per byte: each line
+    went on the wire its own bytes and the bytes after it earlier."""
+    from drivers.line_reader import LineReader
+
+    reader = LineReader(get_profile("mark10"))
+    first, second = b"12.345 N\r\n", b"12.400 N\r\n"  # 10 bytes each
+    out = reader.feed(first + second + b"12.4", 10.0, byte_time_s=1e-3)
+    stamps = [o.sample.host_time for o in out if o.sample is not None]
+    assert stamps == pytest.approx([10.0 - 0.024, 10.0 - 0.014])
+    # the rest of the third line, unpaced (byte_time 0): stamped on receipt
+    out = reader.feed(b"50 N\r\n", 11.0)
+    assert [(o.sample.load_n, o.sample.host_time) for o in out] == [(12.45, 11.0)]
+
+
 # --- the reader on a real pty -----------------------------------------------------------------
 @pytest.fixture
 def pty_pair():
@@ -154,7 +169,8 @@ def _read_n(src, n, timeout=5.0):
 
 def test_reader_partial_banner_garbage_overlong_overload(pty_pair):
     master, path, _ = pty_pair
-    with SerialLoadSource(path, profile="strainwatch-sim", reconnect=False) as src:
+    # bytes written to a pty arrive at once, not at a baud rate: stamped on receipt
+    with SerialLoadSource(path, profile="strainwatch-sim", reconnect=False, paced=False) as src:
         before = time.monotonic()
         os.write(master, b"34.5N X=0.1mm\r\n" b"BOOT v1\r\n")          # mid-line, banner
         os.write(master, b"t=0.0200 F=1.000N X=0.00100mm\r\n")

@@ -71,11 +71,13 @@ def test_stream_with_faults_matches_model_exactly():
     latency = host - np.array([clock.host_time(x) for x in t])
     wire = len(samples[0].raw.encode() + b"\r\n") * BITS_PER_BYTE / 115200
     rounding = 0.5e-4 / speed  # device time is printed to 0.1 ms of test time
-    assert latency.min() >= wire - rounding  # a line cannot arrive before its bytes were sent
+    # stamped when the line started on the wire (its wire time taken off the receipt): never
+    # before the simulated machine measured
+    assert latency.min() >= -rounding - 1e-4
     assert np.median(latency) < 0.5  # stamps are on the shared clock, not off by a start-up offset
-    print(f"\nsim UTM receipt latency: median {1e3 * np.median(latency):.2f} ms, "
+    print(f"\nsim UTM stamp latency: median {1e3 * np.median(latency):.2f} ms, "
           f"p95 {1e3 * np.percentile(latency, 95):.2f} ms, max {1e3 * latency.max():.2f} ms "
-          f"(wire time of one line {1e3 * wire:.2f} ms)")
+          f"(wire time of one line {1e3 * wire:.2f} ms, taken off)")
     assert not utm.is_open and utm._proc.poll() is not None
 
 

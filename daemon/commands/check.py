@@ -244,7 +244,7 @@ def run_check(config: RunConfig, *, frames: int = 5, loads: int = 20, timeout_s:
         progress(f"load {config.load.url}: taking {loads} sample(s)")
         source = open_load_source(config.load.url, baudrate=config.load.baudrate,
                                   profile=config.load.profile, rig=rig(1.5), rate_hz=config.load.rate_hz,
-                                  garbage_rate=config.load.garbage_rate)
+                                  garbage_rate=config.load.garbage_rate, paced=config.load.paced)
         groups["load"] = load_checks(config, source, loads=loads, timeout_s=timeout_s)
     return groups
 
