@@ -266,8 +266,13 @@ def _scan(score, lo: float, hi: float, step: float, worse) -> tuple[float, float
             break
         d *= 1.25
     grid, values = coarse
-    as_good = np.isfinite(values) & (values <= limit)
+    finite = np.isfinite(values)
+    as_good = finite & (values <= limit)
     spread = float(np.abs(grid[as_good] - best).max()) if as_good.any() else 0.0
+    if as_good.sum() == finite.sum() > 1:
+        # every offset that could be scored fits as well: nothing pins the offset, and those
+        # that could not be scored (too little overlap) are not excluded either
+        spread = max(spread, best - lo, hi - best)
     return best, max(d, spread)
 
 
