@@ -353,9 +353,15 @@ def align_by_strain(export: UtmExport, run_t: np.ndarray, run_strain: np.ndarray
         return (_isotonic_residual(e, f) / (f.std() or 1.0)
                 + _isotonic_residual(f, e) / (e.std() or 1.0))
 
-    offset, plus_minus = _scan(misfit, run_t[0] - te[-1], run_t[-1] - te[0],
-                               export.sample_period_s, lambda b: b * np.sqrt(2.0) + 1e-9)
-    return Alignment(AlignMethod.STRAIN, offset, misfit(offset),
+    lo, hi = run_t[0] - te[-1], run_t[-1] - te[0]
+    offset, plus_minus = _scan(misfit, lo, hi, export.sample_period_s,
+                               lambda b: b * np.sqrt(2.0) + 1e-9)
+    best = misfit(offset)
+    if best == 0.0:
+        # a perfect fit: strain and load both rise strictly over the overlap, which any offset
+        # with enough overlap shares -- the shape says nothing of the offset
+        plus_minus = max(plus_minus, offset - lo, hi - offset)
+    return Alignment(AlignMethod.STRAIN, offset, best,
                      float(min(te[-1] + offset, run_t[-1]) - max(te[0] + offset, run_t[0])),
                      plus_minus,
                      f"load as a rising function of {len(run_t)} extensometer strains")
