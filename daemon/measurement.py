@@ -286,7 +286,10 @@ class Measurement:
             s2 = r.sigma_u[sl] ** 2 + r.sigma_v[sl] ** 2
             # weighted by each subset's own uncertainty; equal weights where none is stated
             # (a single subset, or the reference frame against itself: zero residual)
-            w = 1.0 / s2 if len(c) > 1 and np.all(s2[c] > 0) else None
+            w = None
+            if len(c) > 1 and np.all(s2[c] > 0):
+                w = np.zeros(len(c))
+                w[c] = 1.0 / s2[c]
             d, n = mark_displacement(r.points[sl], u, v, mark, weights=w)
             out.append(d)
             used.append(n)

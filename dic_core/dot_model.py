@@ -197,7 +197,8 @@ def conic_through(points: np.ndarray, centre: tuple[float, float]) -> tuple[floa
 def fit_dot_model(window: np.ndarray, *, x0: float, y0: float, radius_px: float,
                   background: float, contrast: float, valid: np.ndarray | None = None,
                   origin: tuple[int, int] = (0, 0), supersample: int = 4,
-                  conic: tuple[float, float, float] | None = None, max_iterations: int = 50, tolerance_px: float = 1e-4) -> DotModelFit:
+                  conic: tuple[float, float, float] | None = None, max_iterations: int = 50,
+                  tolerance_px: float = 1e-4) -> DotModelFit:
     """Fit a dark elliptical dot to the grey levels of ``window``.
 
     Parameters
@@ -238,12 +239,12 @@ def fit_dot_model(window: np.ndarray, *, x0: float, y0: float, radius_px: float,
     x = (xx[keep] + origin[0]).astype(np.float64)
     y = (yy[keep] + origin[1]).astype(np.float64)
     g = window[keep]
-    # Only pixels near the edge vary in coverage across their area: those are sub-sampled
-    # (the centre moves far less than the band's half-width from the start, ~0.1 px).
     inv_r2 = 1.0 / radius_px ** 2
     a0, b0, c0 = (inv_r2, 0.0, inv_r2) if conic is None else conic
     if a0 <= 0 or a0 * c0 - b0 * b0 <= 0:
         raise ValueError(f"conic {conic} is not an ellipse: pass (a, b, c) with a > 0, ac > b^2")
+    # Only pixels near the edge vary in coverage across their area: those are sub-sampled
+    # (the centre moves far less than the band's half-width from the start, ~0.1 px).
     dx, dy = x - x0, y - y0
     rho0 = np.sqrt(a0 * dx * dx + 2 * b0 * dx * dy + c0 * dy * dy)
     near = np.abs((1.0 - rho0) * (a0 * c0 - b0 * b0) ** -0.25) < _EDGE_BAND_PX
