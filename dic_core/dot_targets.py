@@ -224,8 +224,11 @@ def _fit_model(g, labels, k, xs, ys, radius, bg, contrast):
     y1, x1 = min(int(round(cy)) + m + 1, g.shape[0]), min(int(round(cx)) + m + 1, g.shape[1])
     lab = labels[y0:y1, x0:x1]
     others = ndimage.binary_dilation((lab != 0) & (lab != k), iterations=2)
+    # a small dot's edge is a larger share of its pixels: integrate them finer (bench/targets.py:
+    # radial RMS at radius 5 px 0.0052 px with 4 x 4 sub-samples, 0.0050 with 6 x 6)
     fit = fit_dot_model(g[y0:y1, x0:x1], x0=cx, y0=cy, radius_px=radius, background=bg,
-                        contrast=contrast, valid=~others, origin=(x0, y0), conic=conic)
+                        contrast=contrast, valid=~others, origin=(x0, y0), conic=conic,
+                        supersample=6 if radius < 7.0 else 4)
     return fit if fit.status is FitStatus.CONVERGED else None
 
 
