@@ -16,9 +16,9 @@ centroids, distances), done automatically and to hundredths of a pixel:
    * ``BINARY_CENTROID``: the thresholded blob's centroid (the thesis's method; for comparison).
    The default is ``MODEL_FIT``: it uses every pixel's grey level and reaches the Cramer-Rao
    bound. Measured by ``bench/targets.py`` at noise sigma 2 grey levels (contrast 160, sharp
-   dots, 120 per cell), per-axis RMS at radius 5 / 8 / 12 px: model fit 0.0035 / 0.0029 /
-   0.0023 px (radial 0.0050 / 0.0041 / 0.0033); ellipse fit 0.0046 / 0.0040 / 0.0030; grey
-   centroid 0.0061 / 0.0046 / 0.0034; binary centroid 0.083 / 0.047 / 0.042. The fits' edge
+   dots, 240 per cell), per-axis RMS at radius 5 / 8 / 12 px: model fit 0.0036 / 0.0029 /
+   0.0023 px (radial 0.0050 / 0.0041 / 0.0032); ellipse fit 0.0046 / 0.0039 / 0.0031; grey
+   centroid 0.0061 / 0.0045 / 0.0034; binary centroid 0.084 / 0.052 / 0.041. The fits' edge
    points allow the perspective-free centre on the plane (:func:`centre_on_plane`). The
    ellipse fit finds the edge on a copy smoothed by a Gaussian of 1 px (without it the crossings
    depend on the edge's phase against the pixel grid and the fit is biased by ~0.009 px). The
