@@ -39,19 +39,24 @@ def parse_rate(name: str, n: int = 20000) -> float:
     return n / (time.perf_counter() - t)
 
 
+def _drain(src) -> list:
+    """Every sample of an open twin, until its simulated run ends."""
+    samples = []
+    while True:
+        try:
+            s = src.read(1.0)
+        except EndOfStream:
+            return samples
+        if s is not None:
+            samples.append(s)
+
+
 def twin_timing(device: str) -> tuple[float | None, np.ndarray]:
     ramp = 1000.0 if device != "imada" else 10000.0
     src = SimulatedLoadDevice(device, poll_rate_hz=50.0, ramp=ramp, duration_s=2.0, rate_hz=50.0,
                               boot_s=0.2, linger_s=0.15)
-    samples = []
     with src:
-        while True:
-            try:
-                s = src.read(1.0)
-            except EndOfStream:
-                break
-            if s is not None:
-                samples.append(s)
+        samples = _drain(src)
         rtt = src.round_trip_s()
     lateness = np.array([s.host_time - (s.load_n / ramp + src.t0) for s in samples])
     return rtt, lateness
@@ -59,21 +64,14 @@ def twin_timing(device: str) -> tuple[float | None, np.ndarray]:
 
 def arduino_clock_fit() -> tuple[float, float]:
     """The hx711 twin's millis() mapped onto the host clock by the daemon's lower-envelope fit:
-    median |error| of the fitted stamps and of the receipt stamps, against the truth."""
+    median |error| of the fitted stamps and of the host stamps (wire-corrected), against the truth."""
     from daemon.clock_sync import lower_envelope_fit
 
     ramp = 1000.0
     src = SimulatedLoadDevice("hx711", ramp=ramp, duration_s=3.0, rate_hz=80.0, boot_s=0.2,
                               linger_s=0.15)
-    samples = []
     with src:
-        while True:
-            try:
-                s = src.read(1.0)
-            except EndOfStream:
-                break
-            if s is not None:
-                samples.append(s)
+        samples = _drain(src)
     truth = np.array([s.load_n / ramp + src.t0 for s in samples])
     device = np.array([s.device_time for s in samples])
     host = np.array([s.host_time for s in samples])

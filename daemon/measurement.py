@@ -180,6 +180,17 @@ class DotTracker:
         return dots, out
 
 
+def _gauge_bands(ext) -> tuple[np.ndarray, np.ndarray]:
+    """The points tracked for each gauge mark of ``ext``: the mark, or the band across it."""
+    marks = np.array([ext.point_a, ext.point_b], dtype=np.float64)
+    if ext.band is None:
+        return marks[:1], marks[1:]
+    angle = float(np.degrees(np.arctan2(*(marks[1] - marks[0])[::-1])))
+    return tuple(gauge_band_points(m, half_length=ext.band.half_length_px,
+                                   half_width=ext.band.half_width_px, step=ext.band.step_px,
+                                   angle_deg=angle) for m in marks)
+
+
 def _largest_motion(r) -> float:
     """The largest displacement of a converged point in ``r``, px (infinite when points were
     tracked but none converged: nothing shows the specimen at rest)."""
@@ -201,6 +212,7 @@ class Measurement:
         self._ext: SubsetTracker | None = None
         self._grid: SubsetTracker | None = None
         self._grid_points = np.empty((0, 2))
+        self._bands: tuple[np.ndarray, np.ndarray] = (np.empty((0, 2)), np.empty((0, 2)))
         self._dots: DotTracker | None = None
         self._started = False
         self._ref_sum: np.ndarray | None = None  # frames at rest, summed while collecting
@@ -213,7 +225,8 @@ class Measurement:
     def _start(self, reference: np.ndarray) -> None:
         cfg = self.config
         if cfg.extensometer is not None:
-            pts = np.vstack(self._ext_bands)
+            self._bands = _gauge_bands(cfg.extensometer)
+            pts = np.vstack(self._bands)
             self._ext = SubsetTracker(reference, pts, subset_size=cfg.extensometer.subset_size,
                                       shape_function=cfg.shape_function,
                                       search_radius=cfg.search_radius)
@@ -256,22 +269,10 @@ class Measurement:
                           f"(frames {self._ref_frames[0]}..{self._ref_frames[-1]}) from frame "
                           f"{frame.index + 1} on")
 
-    @property
-    def _ext_bands(self) -> tuple[np.ndarray, np.ndarray]:
-        """The points tracked for each gauge mark: the mark, or the band across it."""
-        ext = self.config.extensometer
-        marks = np.array([ext.point_a, ext.point_b], dtype=np.float64)
-        if ext.band is None:
-            return marks[:1], marks[1:]
-        angle = float(np.degrees(np.arctan2(*(marks[1] - marks[0])[::-1])))
-        return tuple(gauge_band_points(m, half_length=ext.band.half_length_px,
-                                       half_width=ext.band.half_width_px, step=ext.band.step_px,
-                                       angle_deg=angle) for m in marks)
-
     def _mark_displacements(self, r) -> tuple[np.ndarray, np.ndarray, list[int]]:
         """Displacements of the two marks (NaN unless every tracked point of a single-subset
         extensometer converged, or at least half of each band's points did)."""
-        band_a, band_b = self._ext_bands
+        band_a, band_b = self._bands
         marks = (np.asarray(self.config.extensometer.point_a, float),
                  np.asarray(self.config.extensometer.point_b, float))
         conv = r.status == PointStatus.CONVERGED
@@ -348,7 +349,7 @@ class Measurement:
                    "strain": strain, "status": "converged" if ok else "lost",
                    # per mark: its subset's ZNCC, or the median over its band
                    "zncc": [float(np.nanmedian(z)) if np.isfinite(z).any() else float("nan")
-                            for z in np.split(r.zncc, [len(self._ext_bands[0])])]}
+                            for z in np.split(r.zncc, [len(self._bands[0])])]}
             if self.config.extensometer.band is not None:
                 ext["band_points_used"] = used
             if self.config.reference_frames > 1:

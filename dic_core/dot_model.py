@@ -32,7 +32,6 @@ import math
 
 import numba
 import numpy as np
-from scipy.special import ndtr
 
 _SQRT_2PI = math.sqrt(2 * math.pi)
 _INV_SQRT2 = 1.0 / math.sqrt(2.0)
@@ -84,7 +83,7 @@ def _subpixel_offsets(supersample: int) -> tuple[np.ndarray, np.ndarray]:
 @numba.njit(cache=True)
 def _sample(p, dxp, dyp, ox, oy, row, w_min):
     """Model value of one pixel (mean over its sub-samples ``ox, oy``); writes its Jacobian row
-    into ``row`` (d model / d p). See :func:`_model_and_jacobian` for the same in numpy."""
+    into ``row`` (d model / d p); tests/test_dot_model.py checks it against numpy."""
     cx, cy, a, b, c, bg, gx, gy, C, w = p
     w = math.sqrt(w * w + w_min * w_min)
     det = a * c - b * b
@@ -149,38 +148,6 @@ def _normal_equations(p, x, y, g, n_edge, ox, oy, zero, w_min):
         for v in range(u):
             H[u, v] = H[v, u]
     return H, grad, cost
-
-
-def _model_and_jacobian(p: np.ndarray, x: np.ndarray, y: np.ndarray, ox: np.ndarray,
-                        oy: np.ndarray, w_min: float):
-    """The model and its Jacobian at pixels ``x, y`` (vectorised numpy; the kernel above does
-    the same per pixel and is what the fit uses -- this is its independent check)."""
-    cx, cy, a, b, c, bg, gx, gy, C, w = p
-    w = np.sqrt(w * w + w_min * w_min)
-    dxp, dyp = x - cx, y - cy
-    dx = dxp[:, None] + ox[None]
-    dy = dyp[:, None] + oy[None]
-    rho = np.sqrt(np.maximum(a * dx * dx + 2 * b * dx * dy + c * dy * dy, 0.0) + 1e-12)
-    det = a * c - b * b
-    rm = det ** -0.25  # the ellipse's geometric-mean radius: distance ~ rm (1 - rho)
-    z = rm * (1.0 - rho) / w
-    cover = ndtr(z)
-    model = bg + gx * dxp + gy * dyp - C * cover.mean(axis=1)
-    k = -C * np.exp(-0.5 * z * z) / _SQRT_2PI  # dI/dz per sub-sample
-    om = (1.0 - rho) / w
-    kr = k * rm / (w * rho)
-    J = np.empty((len(x), 10))
-    J[:, 0] = (kr * (a * dx + b * dy)).mean(axis=1) - gx
-    J[:, 1] = (kr * (b * dx + c * dy)).mean(axis=1) - gy
-    J[:, 2] = (k * (-rm * c / (4 * det) * om) - 0.5 * kr * dx * dx).mean(axis=1)
-    J[:, 3] = (k * (rm * b / (2 * det) * om) - kr * dx * dy).mean(axis=1)
-    J[:, 4] = (k * (-rm * a / (4 * det) * om) - 0.5 * kr * dy * dy).mean(axis=1)
-    J[:, 5] = 1.0
-    J[:, 6] = dxp
-    J[:, 7] = dyp
-    J[:, 8] = -cover.mean(axis=1)
-    J[:, 9] = (k * (-z / w)).mean(axis=1) * p[9] / w
-    return model, J
 
 
 def conic_through(points: np.ndarray, centre: tuple[float, float]) -> tuple[float, float, float] | None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy import ndimage
+from scipy.special import ndtr
 
 from dic_core.dot_model import FitStatus, conic_through, fit_dot_model
 from dic_core.dot_targets import CentreMethod, SegmentationOptions, segment_dots
@@ -127,10 +128,42 @@ def test_bad_arguments_say_what_to_do(kwargs, message):
         fit_dot_model(np.zeros((20, 20)), **args)
 
 
+def _model_and_jacobian(p: np.ndarray, x: np.ndarray, y: np.ndarray, ox: np.ndarray,
+                        oy: np.ndarray, w_min: float):
+    """The fit's model and its Jacobian at pixels ``x, y``, written again in vectorised numpy:
+    an independent check of the compiled per-pixel kernel the fit uses."""
+    cx, cy, a, b, c, bg, gx, gy, C, w = p
+    w = np.sqrt(w * w + w_min * w_min)
+    dxp, dyp = x - cx, y - cy
+    dx = dxp[:, None] + ox[None]
+    dy = dyp[:, None] + oy[None]
+    rho = np.sqrt(np.maximum(a * dx * dx + 2 * b * dx * dy + c * dy * dy, 0.0) + 1e-12)
+    det = a * c - b * b
+    rm = det ** -0.25  # the ellipse's geometric-mean radius: distance ~ rm (1 - rho)
+    z = rm * (1.0 - rho) / w
+    cover = ndtr(z)
+    model = bg + gx * dxp + gy * dyp - C * cover.mean(axis=1)
+    k = -C * np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi)  # dI/dz per sub-sample
+    om = (1.0 - rho) / w
+    kr = k * rm / (w * rho)
+    J = np.empty((len(x), 10))
+    J[:, 0] = (kr * (a * dx + b * dy)).mean(axis=1) - gx
+    J[:, 1] = (kr * (b * dx + c * dy)).mean(axis=1) - gy
+    J[:, 2] = (k * (-rm * c / (4 * det) * om) - 0.5 * kr * dx * dx).mean(axis=1)
+    J[:, 3] = (k * (rm * b / (2 * det) * om) - kr * dx * dy).mean(axis=1)
+    J[:, 4] = (k * (-rm * a / (4 * det) * om) - 0.5 * kr * dy * dy).mean(axis=1)
+    J[:, 5] = 1.0
+    J[:, 6] = dxp
+    J[:, 7] = dyp
+    J[:, 8] = -cover.mean(axis=1)
+    J[:, 9] = (k * (-z / w)).mean(axis=1) * p[9] / w
+    return model, J
+
+
 def test_compiled_normal_equations_match_the_numpy_model():
     """The fit's kernel against an independent numpy evaluation, and both against finite
     differences of the model."""
-    from dic_core.dot_model import _model_and_jacobian, _normal_equations, _subpixel_offsets
+    from dic_core.dot_model import _normal_equations, _subpixel_offsets
 
     rng = np.random.default_rng(5)
     yy, xx = np.mgrid[0:24, 0:24]

@@ -51,41 +51,11 @@ def test_mark_displacement_averages_noise_down():
     assert np.std(errs) == pytest.approx(0.01 / np.sqrt(len(p)), rel=0.08)
 
 
-def _run(tracking: dict, strains, *, seed=3):
-    """The daemon's Measurement over synthetic frames of a horizontal strip stretched by each
-    of ``strains`` about x = 320; returns the measured extensometer results."""
-    shape = (240, 640)
-    pattern = synthetic.make_speckle(shape[1], shape[0], seed=seed)
-    rng = np.random.default_rng(seed)
-    m = Measurement(TrackingConfig.model_validate(tracking))
-    out = []
-    for k, e in enumerate([0.0, *strains]):
-        deformation = None if e == 0 else synthetic.UniformStrain(exx=e, centre=(320.0, 120.0))
-        img = synthetic.render(pattern, shape, deformation, noise_sigma=2.0, rng=rng)
-        res = m.measure(Frame(index=k, host_time=float(k), image=img),
-                        LoadAtFrame(None, None, "none", None), test_time=float(k))
-        out.append(res.extensometer)
-    return out[1:]
-
-
-def test_daemon_band_extensometer_measures_the_known_strain_with_less_noise():
-    strains = np.linspace(2e-4, 2e-3, 14)
-    single = {"extensometer": {"point_a": [120, 120], "point_b": [520, 120], "subset_size": 41}}
-    band = {"extensometer": {"point_a": [120, 120], "point_b": [520, 120], "subset_size": 41,
-                             "band": {"half_length_px": 20, "half_width_px": 60, "step_px": 20}}}
-    e_single = np.array([r["strain"] for r in _run(single, strains)]) - strains
-    results = _run(band, strains)
-    e_band = np.array([r["strain"] for r in results]) - strains
-    assert all(r["band_points_used"] == [21, 21] and r["status"] == "converged" for r in results)
-    assert np.abs(e_band).max() < 2e-5  # 400 px gauge, 41-px subsets, noise sigma 2
-    rms_single, rms_band = np.sqrt(np.mean(e_single ** 2)), np.sqrt(np.mean(e_band ** 2))
-    # 3 x 7 overlapping subsets cover ~4.5 times one subset's area: ~2x less noise expected
-    assert rms_band < 0.7 * rms_single, (rms_band, rms_single)
-
-
-def _run_with_rest(tracking: dict, rest_frames: int, strains, *, seed=6):
-    """As :func:`_run`, with ``rest_frames`` frames of the specimen at rest first (each with its
-    own noise); returns the Measurement and its extensometer results after the rest."""
+def _run(tracking: dict, strains, *, rest_frames=1, seed=3):
+    """The daemon's Measurement over synthetic frames of a horizontal strip: ``rest_frames``
+    frames at rest (each with its own noise; the first is the reference), then the strip
+    stretched by each of ``strains`` about x = 320. Returns the Measurement and its extensometer
+    results after the rest."""
     shape = (240, 640)
     pattern = synthetic.make_speckle(shape[1], shape[0], seed=seed)
     rng = np.random.default_rng(seed)
@@ -99,6 +69,21 @@ def _run_with_rest(tracking: dict, rest_frames: int, strains, *, seed=6):
     return m, out[rest_frames:]
 
 
+def test_daemon_band_extensometer_measures_the_known_strain_with_less_noise():
+    strains = np.linspace(2e-4, 2e-3, 14)
+    single = {"extensometer": {"point_a": [120, 120], "point_b": [520, 120], "subset_size": 41}}
+    band = {"extensometer": {"point_a": [120, 120], "point_b": [520, 120], "subset_size": 41,
+                             "band": {"half_length_px": 20, "half_width_px": 60, "step_px": 20}}}
+    e_single = np.array([r["strain"] for r in _run(single, strains)[1]]) - strains
+    _, results = _run(band, strains)
+    e_band = np.array([r["strain"] for r in results]) - strains
+    assert all(r["band_points_used"] == [21, 21] and r["status"] == "converged" for r in results)
+    assert np.abs(e_band).max() < 2e-5  # 400 px gauge, 41-px subsets, noise sigma 2
+    rms_single, rms_band = np.sqrt(np.mean(e_single ** 2)), np.sqrt(np.mean(e_band ** 2))
+    # 3 x 7 overlapping subsets cover ~4.5 times one subset's area: ~2x less noise expected
+    assert rms_band < 0.7 * rms_single, (rms_band, rms_single)
+
+
 def test_reference_averaged_over_frames_at_rest_removes_its_noise_offset():
     ext = {"point_a": [120, 120], "point_b": [520, 120], "subset_size": 41}
     strains = np.linspace(2e-4, 1e-3, 8)
@@ -107,8 +92,8 @@ def test_reference_averaged_over_frames_at_rest_removes_its_noise_offset():
         # 20 seeds: the reference's noise is a constant offset per run, so it shows across runs
         offsets = []
         for seed in range(20):
-            m, res = _run_with_rest({"extensometer": ext, "reference_frames": n}, 8, strains,
-                                    seed=seed)
+            m, res = _run({"extensometer": ext, "reference_frames": n}, strains, rest_frames=8,
+                          seed=seed)
             offsets.append(np.mean([r["strain"] for r in res] - strains))
             if n == 8:
                 assert [r["reference_frames"] for r in res] == [8] * len(res)
@@ -122,7 +107,8 @@ def test_reference_averaged_over_frames_at_rest_removes_its_noise_offset():
 
 def test_reference_collection_stops_when_the_specimen_moves():
     ext = {"point_a": [120, 120], "point_b": [520, 120], "subset_size": 41}
-    m, res = _run_with_rest({"extensometer": ext, "reference_frames": 10}, 3, [2e-3, 3e-3, 4e-3])
+    m, res = _run({"extensometer": ext, "reference_frames": 10}, [2e-3, 3e-3, 4e-3],
+                  rest_frames=3, seed=6)
     assert "has moved" in m.notes[0] and "after 3 of 10 frames at rest" in m.notes[0]
     assert m.notes[1].startswith("reference: the mean of 3 frames at rest (frames 0..2)")
     # the frame that moved was measured against the first frame; the ones after, the mean

@@ -17,13 +17,12 @@ import pytest
 
 from drivers.base import DeviceError, EndOfStream, LoadSample
 from drivers.serial_load import EVENT_KINDS, SerialLoadSource
-from drivers.simulated.load_devices import DEVICES, SimulatedLoadDevice
+from drivers.simulated.load_devices import _LBF_N, DEVICES, SimulatedLoadDevice
 
 TWINS = sorted(DEVICES)
 #: Print resolution of each twin's reading, in newtons (sets how well a value says its time).
 RESOLUTION_N = {"mark10": 1e-3, "imada": 0.1, "omega-dp41": 0.01,
                 "weighing-indicator": 1e-3 * 9.80665, "hx711": 1e-3}
-_LBF_N = 0.45359237 * 9.80665
 #: ... and after the unit-change fault: 0.001 lbf is 4.4 mN, coarser than the mark10's 0.001 N.
 RESOLUTION_CHANGED_N = {"mark10": 1e-3 * _LBF_N, "imada": 0.01 * 9.80665,
                         "weighing-indicator": 1e-3 * _LBF_N}
