@@ -18,18 +18,26 @@ import os
 import socket
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from daemon.config_checks import socket_path_problem
-from daemon.control_access import (ControlError, check_socket_file, check_socket_folder,
-                                   default_socket_path, ensure_socket_folder, fallback_socket_path,
-                                   peer_credentials)
+from daemon.control_access import (
+    ControlError,
+    check_socket_file,
+    check_socket_folder,
+    default_socket_path,
+    ensure_socket_folder,
+    fallback_socket_path,
+    peer_credentials,
+)
+from daemon.control_messages import ControlCommand, ControlReply, ControlRequest, ControlRequestError
 
 __all__ = ["COMMANDS", "MAX_REQUEST_BYTES", "ControlError", "ControlServer", "default_socket_path",
            "fallback_socket_path", "send_command"]
 
-COMMANDS = ("status", "tare", "reference", "mark", "start", "stop", "snapshot")
+COMMANDS = tuple(c.value for c in ControlCommand)
 #: A request is one short JSON line; a mark's text is a sentence, not a file.
 MAX_REQUEST_BYTES = 64 * 1024
 #: A status reply is a few kB; the cap keeps a confused peer from filling the client's memory.
@@ -76,7 +84,8 @@ class ControlServer:
         The socket. Its folder must be one only this user can write
         (:func:`daemon.control_access.check_socket_folder`); the private default folder is made.
     handler
-        Called with each valid request (one at a time), returns the reply.
+        Called with each valid request (a :class:`ControlRequest`, one at a time), returns the
+        :class:`ControlReply`.
     max_clients
         Connections served at once; more wait in the listen backlog until one ends.
     request_timeout_s
@@ -88,8 +97,8 @@ class ControlServer:
         EAGAIN and :func:`send_command` tries again until its timeout.
     """
 
-    def __init__(self, path: Path, handler: Callable[[dict], dict], *, max_clients: int = 16,
-                 request_timeout_s: float = 5.0, max_request_bytes: int = MAX_REQUEST_BYTES,
+    def __init__(self, path: Path, handler: Callable[[ControlRequest], ControlReply], *,
+                 max_clients: int = 16, request_timeout_s: float = 5.0, max_request_bytes: int = MAX_REQUEST_BYTES,
                  backlog: int = socket.SOMAXCONN) -> None:
         self.path = Path(path)
         self.backlog = int(backlog)
@@ -171,7 +180,7 @@ class ControlServer:
                 reply = self._answer(conn, deadline)
                 if reply is not None:
                     conn.settimeout(max(0.5, deadline - time.monotonic()))
-                    conn.sendall(_encode(reply))
+                    conn.sendall(_encode(reply.to_json()))
         except OSError:
             pass  # the client went away or stopped reading: nothing to answer
         finally:
@@ -179,36 +188,40 @@ class ControlServer:
                 self._clients.discard(conn)
             self._slots.release()
 
-    def _answer(self, conn: socket.socket, deadline: float) -> dict | None:
+    def _answer(self, conn: socket.socket, deadline: float) -> ControlReply | None:
         peer = peer_credentials(conn)
         if peer.uid != os.getuid():
-            return {"ok": False, "error": f"refused: this daemon answers only its owner (uid "
-                    f"{os.getuid()}); you are uid {peer.uid}"}
+            return ControlReply.refused(f"refused: this daemon answers only its owner (uid "
+                                        f"{os.getuid()}); you are uid {peer.uid}")
         try:
             line = _read_line(conn, deadline=deadline, limit=self.max_request_bytes)
         except _LineTooLong:
-            return {"ok": False, "error": f"request refused: longer than {self.max_request_bytes} "
-                    "bytes (a request is one short JSON line)"}
+            return ControlReply.refused(f"request refused: longer than {self.max_request_bytes} "
+                                        "bytes (a request is one short JSON line)")
         except TimeoutError:
-            return {"ok": False, "error": f"no complete request within {self.request_timeout_s:g} s"}
+            return ControlReply.refused(f"no complete request within {self.request_timeout_s:g} s")
         if not line:
             return None  # connected and closed (a probe): nothing to answer
         try:
-            request = json.loads(line)
+            request = ControlRequest.from_json(json.loads(line))
         except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            return {"ok": False, "error": f"the request is not JSON ({err}); send one JSON object "
-                    'per line, e.g. {"cmd": "status"}'}
-        if not isinstance(request, dict) or request.get("cmd") not in COMMANDS:
-            return {"ok": False, "error": f"unknown command; use one of {', '.join(COMMANDS)}"}
+            return ControlReply.refused(f"the request is not JSON ({err}); send one JSON object "
+                                        'per line, e.g. {"cmd": "status"}')
+        except ControlRequestError as err:
+            return ControlReply.refused(str(err))
         if self._stop.is_set():
-            return {"ok": False, "error": "the daemon is stopping"}
+            return ControlReply.refused("the daemon is stopping")
         try:
             with self._handler_lock:
-                return self.handler(request)
+                reply = self.handler(request)
         except (ValueError, KeyError, TypeError) as err:
-            return {"ok": False, "error": str(err)}
+            return ControlReply.refused(str(err))
         except Exception as err:  # a failing command must not kill the server
-            return {"ok": False, "error": f"{type(err).__name__}: {err}"}
+            return ControlReply.refused(f"{type(err).__name__}: {err}")
+        if not isinstance(reply, ControlReply):
+            return ControlReply.refused(f"internal error: the run answered {request.command.value} "
+                                        f"with a {type(reply).__name__}, not a ControlReply")
+        return reply
 
     def close(self) -> None:
         """Stop accepting, end open connections, remove the socket (if it is still ours)."""
@@ -250,8 +263,12 @@ def _connect(path: Path, deadline: float) -> socket.socket:
                                "daemon that died? it is removed when the next one starts)") from None
 
 
-def send_command(request: dict[str, Any], *, path: Path | None = None, timeout: float = 10.0) -> dict:
-    """Send one request to the running daemon and return its reply.
+def send_command(request: ControlRequest | dict[str, Any], *, path: Path | None = None,
+                 timeout: float = 10.0) -> dict:
+    """Send one request to the running daemon and return its reply (the JSON object).
+
+    ``request`` is a :class:`ControlRequest`, or the JSON object itself (sent as it is, so the
+    daemon's checks of what it accepts can be tried from outside).
 
     Nothing is sent unless the socket's folder, the socket file and the process listening on it
     all belong to this user.
@@ -263,7 +280,7 @@ def send_command(request: dict[str, Any], *, path: Path | None = None, timeout: 
         longer than :data:`MAX_REQUEST_BYTES`.
     """
     path = default_socket_path() if path is None else Path(path)
-    data = _encode(request)
+    data = _encode(request.to_json() if isinstance(request, ControlRequest) else request)
     if len(data) > MAX_REQUEST_BYTES:
         raise ControlError(f"the request is {len(data)} bytes, more than the {MAX_REQUEST_BYTES} a "
                            "control request may be; shorten the mark's text")

@@ -35,6 +35,7 @@ from daemon.field_messages import FieldUpdate
 from daemon.workers import EndOfRun, LatestSlot
 from dic_core.field import FieldResult, field_points, field_strain
 from dic_core.tracking import SubsetTracker
+from drivers.base import Frame
 
 logger = logging.getLogger(__name__)
 
@@ -44,6 +45,57 @@ _MAX_FAILURES = 5
 
 class FieldUnavailable(ValueError):
     """The specimen region holds too little pattern for a field (a blank or tiny frame)."""
+
+
+# --- what crosses the pipe to the field process and back (picklable, module-level) ---------
+@dataclass(frozen=True)
+class FieldFrame:
+    """Register this image (the first after a reset: the reference)."""
+
+    image: np.ndarray
+
+
+@dataclass(frozen=True)
+class FieldReset:
+    """The next image becomes the field's reference."""
+
+
+@dataclass(frozen=True)
+class FieldEnd:
+    """Finish: the field process ends."""
+
+
+@dataclass(frozen=True)
+class FieldComputed:
+    """An update, and the seconds the field process took for it."""
+
+    result: FieldResult
+    compute_s: float
+
+
+@dataclass(frozen=True)
+class FieldFailed:
+    """An update failed; ``text`` is the exception and its traceback."""
+
+    text: str
+
+
+@dataclass(frozen=True)
+class FieldNotPossible:
+    """No field can be had from this run's images (:class:`FieldUnavailable`): why."""
+
+    why: str
+
+
+FieldReply = FieldComputed | FieldFailed | FieldNotPossible
+
+
+@dataclass(frozen=True)
+class _Offer:
+    """A frame offered to the field, with its test time."""
+
+    frame: Frame
+    test_time: float
 
 
 @dataclass(frozen=True)
@@ -105,8 +157,8 @@ class FieldEngine:
 
 
 def _serve(conn, settings: FieldSettings) -> None:
-    """The field process: answers ("frame", image) with ("ok", result, seconds) or
-    ("error", text); ("reset", None) takes a new reference; None or a closed pipe ends it."""
+    """The field process: answers each :class:`FieldFrame` with a :class:`FieldReply`; a
+    :class:`FieldReset` takes a new reference; :class:`FieldEnd` or a closed pipe ends it."""
     try:
         os.nice(settings.nice)
     except OSError:
@@ -117,22 +169,23 @@ def _serve(conn, settings: FieldSettings) -> None:
             msg = conn.recv()
         except (EOFError, OSError):
             return
-        if msg is None:
+        if isinstance(msg, FieldEnd):
             return
-        kind, image = msg
-        if kind == "reset":
+        if isinstance(msg, FieldReset):
             engine.reset()
             continue
+        if not isinstance(msg, FieldFrame):  # a bug on the daemon's side: say so, go on
+            conn.send(FieldFailed(f"the field process got a {type(msg).__name__}, not a FieldFrame"))
+            continue
         t0 = time.perf_counter()
+        reply: FieldReply
         try:
-            result = engine.update(image)
+            reply = FieldComputed(engine.update(msg.image), time.perf_counter() - t0)
         except FieldUnavailable as err:
-            conn.send(("unavailable", str(err)))
-            continue
+            reply = FieldNotPossible(str(err))
         except Exception as err:  # noqa: BLE001 — reported to the daemon, which decides
-            conn.send(("error", f"{type(err).__name__}: {err}\n{traceback.format_exc()}"))
-            continue
-        conn.send(("ok", result, time.perf_counter() - t0))
+            reply = FieldFailed(f"{type(err).__name__}: {err}\n{traceback.format_exc()}")
+        conn.send(reply)
 
 
 class FieldWorker:
@@ -172,10 +225,10 @@ class FieldWorker:
         self._thread = threading.Thread(target=self._loop, name="field", daemon=True)
         self._thread.start()
 
-    def offer(self, frame, test_time: float) -> None:
-        """Hand the field a frame (``drivers.base.Frame``); it replaces one not yet taken."""
+    def offer(self, frame: Frame, test_time: float) -> None:
+        """Hand the field a frame; it replaces one not yet taken."""
         if self.error is None:
-            self._slot.put((frame, test_time))
+            self._slot.put(_Offer(frame, test_time))
 
     def reset(self) -> None:
         """The next frame offered becomes the field's reference."""
@@ -188,7 +241,7 @@ class FieldWorker:
             self._thread.join(timeout=timeout)
         if self._process is not None:
             try:
-                self._conn.send(None)
+                self._conn.send(FieldEnd())
             except (OSError, ValueError) as err:  # it has ended already
                 logger.debug("field process: end message not sent (%s)", err)
             self._process.join(timeout=5.0)
@@ -207,34 +260,36 @@ class FieldWorker:
                 return
             if item is None or self.error is not None:
                 continue
-            frame, test_time = item
+            frame, test_time = item.frame, item.test_time
             if time.monotonic() - last_start < self.settings.interval_s:
                 continue  # not due yet: a newer frame will come
             last_start = time.monotonic()
             try:
                 if self._reset.is_set():
                     self._reset.clear()
-                    self._conn.send(("reset", None))
+                    self._conn.send(FieldReset())
                     reference = None
-                self._conn.send(("frame", frame.image))
+                self._conn.send(FieldFrame(frame.image))
                 reply = self._conn.recv()
             except (EOFError, OSError) as err:
                 self._give_up(f"the field process ended ({type(err).__name__}: {err}; exit code "
                               f"{self._process.exitcode})")
                 continue
-            if reply[0] == "unavailable":
-                self.error = reply[1]
-                self._event(EventKind.WARNING, f"no full field in this run: {reply[1]}")
+            if isinstance(reply, FieldNotPossible):
+                self.error = reply.why
+                self._event(EventKind.WARNING, f"no full field in this run: {reply.why}")
                 continue
-            if reply[0] == "error":
+            if not isinstance(reply, FieldComputed):
                 self.failures += 1
+                text = reply.text if isinstance(reply, FieldFailed) else \
+                    f"the field process answered with a {type(reply).__name__}"
                 self._event(EventKind.ERROR, f"field update at frame {frame.index} failed: "
-                            f"{reply[1].splitlines()[0]}")
+                            f"{text.splitlines()[0]}")
                 if self.failures >= _MAX_FAILURES:
                     self._give_up(f"{self.failures} field updates failed in a row")
                 continue
             self.failures = 0
-            _, result, compute_s = reply
+            result, compute_s = reply.result, reply.compute_s
             if reference is None:
                 reference = frame.index
                 self._event(EventKind.REFERENCE, f"full field: {len(result.points)} points, subset "

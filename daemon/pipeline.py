@@ -35,6 +35,7 @@ from typing import Any, Callable
 from daemon.arming import Arming
 from daemon.clock_sync import DeviceClock
 from daemon.config import RunConfig
+from daemon.control_messages import ControlReply, ControlRequest
 from daemon.events import Event, EventKind
 from daemon.field_hook import FieldHook
 from daemon.live_view import LiveView
@@ -454,7 +455,7 @@ class Run:
         return self._watch.last_fault
 
     # --- control (strainwatch ctl ...) ----------------------------------------------------
-    def control(self, request: dict) -> dict:
+    def control(self, request: ControlRequest) -> ControlReply:
         """Answer one control request (called from the control socket's thread)."""
         return self._control.answer(request)
 

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from daemon.control_messages import ControlCommand, ControlReply, ControlRequest
 from daemon.events import EventKind
 from daemon.measurement import FrameMeasurement
 from daemon.run_recorder import encode_image
@@ -63,41 +64,42 @@ class RunControl:
         #: the last analysed frame and its measurement (ctl snapshot)
         self.last_frame: tuple[Frame, FrameMeasurement] | None = None
 
-    def answer(self, request: dict) -> dict:
+    def answer(self, request: ControlRequest) -> ControlReply:
         """Answer one control request (called from the control socket's thread)."""
-        cmd = request["cmd"]
-        if cmd == "status":
-            return {"ok": True, "status": self.status()}
-        if cmd == "tare":
+        cmd = request.command
+        if cmd is ControlCommand.STATUS:
+            return ControlReply(ok=True, status=self.status())
+        if cmd is ControlCommand.TARE:
             if self.last["load"] is None:
-                return {"ok": False, "error": "no load sample yet: nothing to tare"}
+                return ControlReply.refused("no load sample yet: nothing to tare")
             busy = loading_under_way(self.last["load"], capacity_n=self.capacity_n,
                                      strain_rate_per_s=self.strains.rate_per_s())
-            if busy is not None and not request.get("force"):
-                return {"ok": False, "error": busy.refusal()}
+            if busy is not None and not request.force:
+                return ControlReply.refused(busy.refusal())
             self.tare_n = float(self.last["load"])
             self.event(EventKind.TARE, "control", f"load tared at {self.tare_n:.3f} N"
                        + ("" if busy is None else f" (forced: {busy.summary()})"))
-            return {"ok": True, "tare_n": self.tare_n}
-        if cmd == "reference":
+            return ControlReply(ok=True, tare_n=self.tare_n)
+        if cmd is ControlCommand.REFERENCE:
             self.reference_requested.set()
-            return {"ok": True, "text": "the next analysed frame becomes the reference"}
-        if cmd == "mark":
-            text = str(request.get("text", "")).strip()
+            return ControlReply(ok=True, text="the next analysed frame becomes the reference")
+        if cmd is ControlCommand.MARK:
+            text = (request.text or "").strip()
             if not text:
-                return {"ok": False, "error": 'mark needs a text: strainwatch ctl mark "yield seen"'}
+                return ControlReply.refused('mark needs a text: strainwatch ctl mark "yield seen"')
             self.event(EventKind.MARK, "control", text)
-            return {"ok": True}
-        if cmd in ("start", "stop"):
+            return ControlReply(ok=True)
+        if cmd in (ControlCommand.START, ControlCommand.STOP):
             failed = self.recording_error()
             if failed is not None:
-                return {"ok": False, "error": f"recording failed earlier: {failed}"}
-            self.set_recording(cmd == "start")
-            return {"ok": True, "text": f"recording {'starts' if cmd == 'start' else 'stops'}"}
-        if cmd == "snapshot":
+                return ControlReply.refused(f"recording failed earlier: {failed}")
+            on = cmd is ControlCommand.START
+            self.set_recording(on)
+            return ControlReply(ok=True, text=f"recording {'starts' if on else 'stops'}")
+        if cmd is ControlCommand.SNAPSHOT:
             last = self.last_frame
             if last is None:
-                return {"ok": False, "error": "no frame analysed yet"}
+                return ControlReply.refused("no frame analysed yet")
             frame, result = last
             folder = self.out_dir / "snapshots"
             folder.mkdir(exist_ok=True)
@@ -105,5 +107,5 @@ class RunControl:
             stem.with_suffix(".png").write_bytes(encode_image(frame.image, "png"))
             stem.with_suffix(".json").write_text(json.dumps(result.to_json(), indent=1))
             self.event(EventKind.SNAPSHOT, "control", f"saved {stem}.png")
-            return {"ok": True, "files": [f"{stem}.png", f"{stem}.json"]}
-        return {"ok": False, "error": f"unknown command {cmd!r}"}
+            return ControlReply(ok=True, files=(f"{stem}.png", f"{stem}.json"))
+        raise AssertionError(f"a control command without an answer: {cmd}")  # ControlCommand grew

@@ -20,6 +20,7 @@ import pytest
 from daemon import control_access
 from daemon.control import MAX_REQUEST_BYTES, ControlError, ControlServer, send_command
 from daemon.control_access import default_socket_path, fallback_socket_path, private_socket_dir
+from daemon.control_messages import ControlCommand, ControlReply, ControlRequest
 
 OTHER_UID = 12345  # any uid that is not ours
 needs_root = pytest.mark.skipif(os.geteuid() != 0, reason="another user's files and processes "
@@ -30,13 +31,13 @@ class Recorder:
     """A handler that keeps every request it was given (the ground truth of what got through)."""
 
     def __init__(self) -> None:
-        self.requests: list[dict] = []
+        self.requests: list[ControlRequest] = []
         self._lock = threading.Lock()
 
-    def __call__(self, request: dict) -> dict:
+    def __call__(self, request: ControlRequest) -> ControlReply:
         with self._lock:
             self.requests.append(request)
-            return {"ok": True, "echo": request.get("text"), "n": len(self.requests)}
+            return ControlReply(ok=True, text=request.text, status={"n": len(self.requests)})
 
 
 @pytest.fixture
@@ -68,7 +69,7 @@ def test_idle_clients_do_not_block_a_real_request(server):
         for s in idle:
             s.connect(str(srv.path))
         reply = send_command({"cmd": "mark", "text": "with 5 idle clients"}, path=srv.path, timeout=30)
-        assert reply == {"ok": True, "echo": "with 5 idle clients", "n": 1}
+        assert reply == {"ok": True, "text": "with 5 idle clients", "status": {"n": 1}}
         # a client that sent half a line and stalled gets a deadline error, not a hang
         idle[0].sendall(b'{"cmd": "sta')
         idle[0].settimeout(30)
@@ -95,9 +96,9 @@ def _answer_200(srv: ControlServer, rec: Recorder) -> None:
     with ThreadPoolExecutor(max_workers=200) as pool:
         replies = list(pool.map(lambda t: send_command({"cmd": "mark", "text": t}, path=srv.path,
                                                        timeout=60), texts))
-    assert [r["echo"] for r in replies] == texts
-    assert sorted(r["n"] for r in replies) == list(range(1, 201))  # one at a time in the handler
-    assert sorted(r["text"] for r in rec.requests) == sorted(texts)
+    assert [r["text"] for r in replies] == texts
+    assert sorted(r["status"]["n"] for r in replies) == list(range(1, 201))  # one at a time in the handler
+    assert sorted(r.text for r in rec.requests) == sorted(texts)
 
 
 def test_a_request_over_the_cap_and_malformed_json_get_error_replies(server):
@@ -107,11 +108,41 @@ def test_a_request_over_the_cap_and_malformed_json_get_error_replies(server):
     reply = _raw_exchange(srv.path, b"{not json\n")
     assert reply["ok"] is False and "not JSON" in reply["error"]
     reply = _raw_exchange(srv.path, b'["status"]\n')
-    assert reply["ok"] is False and "unknown command" in reply["error"]
+    assert reply["ok"] is False and "is a JSON object" in reply["error"] and "not list" in reply["error"]
     assert rec.requests == []  # none of them reached the handler
     with pytest.raises(ControlError, match="more than the 65536 a control request may be"):
         send_command({"cmd": "mark", "text": "x" * MAX_REQUEST_BYTES}, path=srv.path)
     assert send_command({"cmd": "status"}, path=srv.path)["ok"]  # the server still serves
+
+
+@pytest.mark.parametrize("request_obj, why", [
+    ({"cmd": "calibrate"}, "unknown command 'calibrate'; use one of status, tare"),
+    ({"text": "no command"}, "unknown command None"),
+    ({"cmd": "status", "text": "hello"}, "status does not take 'text' (it takes no options)"),
+    ({"cmd": "tare", "forse": True}, "tare does not take 'forse' (it takes force)"),
+    ({"cmd": "tare", "force": "yes"}, "tare: 'force' must be bool, not str"),
+    ({"cmd": "mark", "text": 42}, "mark: 'text' must be str, not int"),
+])
+def test_a_request_is_checked_whole_before_the_run_sees_it(server, request_obj, why):
+    """An unknown key or a wrong type is refused with the reason, not half understood (a
+    misspelt ``force`` must not tare as if it were absent)."""
+    srv, rec = server
+    reply = send_command(request_obj, path=srv.path)
+    assert reply["ok"] is False and why in reply["error"]
+    assert rec.requests == []
+
+
+def test_the_run_gets_the_request_as_a_type_and_its_reply_goes_back_as_json(server):
+    srv, rec = server
+    sent = [ControlRequest(ControlCommand.TARE, force=True), ControlRequest(ControlCommand.STATUS),
+            ControlRequest(ControlCommand.MARK, text="first crack heard")]
+    replies = [send_command(r, path=srv.path) for r in sent]
+    assert rec.requests == sent
+    assert [r.to_json() for r in sent] == [{"cmd": "tare", "force": True}, {"cmd": "status"},
+                                           {"cmd": "mark", "text": "first crack heard"}]
+    assert replies[2] == {"ok": True, "text": "first crack heard", "status": {"n": 3}}
+    assert ControlReply(ok=True, files=("a.png", "a.json")).to_json() == {
+        "ok": True, "files": ["a.png", "a.json"]}
 
 
 def test_a_live_socket_is_not_taken_over_and_a_stale_one_is_replaced(server, tmp_path):

@@ -175,3 +175,45 @@ def test_a_frame_without_pattern_gives_no_field_and_says_why():
         worker.close()
     assert events[0][0] == "warning" and "no full field" in events[0][1], events
     assert "field.roi" in events[0][1] and worker.updates == 0
+
+
+def test_the_field_process_speaks_in_types_over_a_real_pipe(sequence):
+    """What crosses the pipe: a FieldFrame is answered by a FieldComputed holding the known
+    strain, a blank frame by FieldNotPossible, anything else by FieldFailed naming it; FieldReset
+    takes a new reference; FieldEnd ends the process."""
+    import multiprocessing
+
+    from daemon.field_worker import (
+        FieldComputed,
+        FieldEnd,
+        FieldFailed,
+        FieldFrame,
+        FieldNotPossible,
+        FieldReset,
+        _serve,
+    )
+    ours, theirs = multiprocessing.Pipe()
+    settings = FieldSettings(subset_size=21, step=8, strain_window=7, region=None,
+                             shape_function="affine", search_radius=20, nice=0)
+    server = threading.Thread(target=_serve, args=(theirs, settings), daemon=True)
+    server.start()
+    ours.send(("frame", sequence[0]))  # yesterday's tuple: refused by name, not unpacked
+    reply = ours.recv()
+    assert isinstance(reply, FieldFailed) and "got a tuple, not a FieldFrame" in reply.text
+    ours.send(FieldFrame(np.full(SHAPE, 90, np.uint8)))
+    reply = ours.recv()
+    assert isinstance(reply, FieldNotPossible) and "field.roi" in reply.why
+    ours.send(FieldFrame(sequence[0]))
+    assert isinstance(ours.recv(), FieldComputed)  # the reference
+    ours.send(FieldFrame(sequence[2]))
+    reply = ours.recv()
+    assert isinstance(reply, FieldComputed) and reply.compute_s > 0
+    check_known_strain(reply.result, *STEPS[1])
+    ours.send(FieldReset())
+    ours.send(FieldFrame(sequence[2]))  # the new reference: no strain against itself
+    reply = ours.recv()
+    ok = reply.result.converged & np.isfinite(reply.result.exx)
+    assert np.abs(reply.result.exx[ok]).max() < 1e-6
+    ours.send(FieldEnd())
+    server.join(timeout=30)
+    assert not server.is_alive()

@@ -11,6 +11,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+from daemon.control_messages import ControlCommand, ControlRequest
+
 #: What each command does, for `ctl --help` (and the guide, docs/running-a-test.md).
 COMMAND_HELP = {
     "tare": "zero the load: the load now becomes 0 N for every frame after it. Refused while a "
@@ -27,23 +29,23 @@ COMMAND_HELP = {
 }
 
 
-def reply_text(cmd: str, reply: dict, request: dict) -> str:
+def reply_text(cmd: str, reply: dict, request: ControlRequest) -> str:
     """What the daemon did, in words."""
     if cmd == "tare":
         return (f"tared: the load of {reply['tare_n']:.1f} N is now zero; the loads after it are "
                 "net of it")
     if cmd == "mark":
-        return f"marked: {request.get('text')!r} is in the log"
+        return f"marked: {request.text!r} is in the log"
     if cmd == "snapshot":
         return "saved " + " and ".join(reply.get("files", []))
     return reply.get("text") or "done"
 
 
-def _send(cmd: str, args, **extra) -> int:
+def _send(cmd: str, args, **options) -> int:
     from daemon.control import ControlError, send_command
     from daemon.status_text import status_text
 
-    request = {"cmd": cmd, **extra}
+    request = ControlRequest(ControlCommand(cmd), **options)
     try:
         reply = send_command(request, path=args.socket)
     except ControlError as err:
@@ -71,10 +73,7 @@ def _ctl(args) -> int:
     if args.force and args.command != "tare":
         print(f"strainwatch: --force is for tare only, not {args.command}", file=sys.stderr)
         return 2
-    extra = {"text": args.text} if args.text else {}
-    if args.force:
-        extra["force"] = True
-    return _send(args.command, args, **extra)
+    return _send(args.command, args, text=args.text or None, force=bool(args.force))
 
 
 def _common(p) -> None:
