@@ -38,6 +38,7 @@ class EventKind(enum.StrEnum):
     MARK = "mark"
     SNAPSHOT = "snapshot"
     CONFIG = "config"
+    FRAME_TIMES = "frame-times"
     FIELD = "field"
     WARNING = "warning"
     ERROR = "error"
@@ -88,6 +89,8 @@ _DESCRIPTIONS: dict[EventKind, str] = {
     EventKind.MARK: "a mark set by the operator (strainwatch ctl mark)",
     EventKind.SNAPSHOT: "a frame saved (strainwatch ctl snapshot)",
     EventKind.CONFIG: "the config was reloaded, or a reload refused",
+    EventKind.FRAME_TIMES: "where the frames' times come from (EXIF capture times, a stated "
+                           "rate, the driver's stamps)",
     EventKind.FIELD: "what the full-field strain map did in the run",
     EventKind.WARNING: "something the operator must look at",
     EventKind.ERROR: "a thread, a frame's analysis or the recording failed",

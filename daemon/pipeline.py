@@ -194,17 +194,37 @@ class Run:
                 if frame is None:
                     continue
                 self.summary.frames_captured += 1
+                if self.summary.frames_captured == 1:
+                    self._say_frame_times()
                 self._frame_times.append(frame.host_time)
                 # Every frame is recorded; a full record queue means the disk cannot keep up.
                 if not put_or_count(self._record_q, RecordFrame(frame), self.summary.dropped,
                                     "frames_not_recorded", timeout=1.0):
                     self.event(EventKind.FAULT, "recorder", f"frame {frame.index} dropped: disk too slow")
-                self._slot.put(frame)
+                if self.camera.waits_for_reader:  # a recording: every frame analysed, none skipped
+                    if not self._slot.put_when_taken(frame, stop=self.stop_event):
+                        break
+                else:
+                    self._slot.put(frame)
                 if self.max_frames is not None and self.summary.frames_captured >= self.max_frames:
                     self.summary.stop_reason = f"{self.max_frames} frames captured"
                     self.stop_event.set()
         finally:
             self._slot.close()
+
+    def _say_frame_times(self) -> None:
+        """Where the frames' times come from, once, in the log and on the console; a time the
+        driver had to assume is a warning."""
+        source = self.camera.describe().get("time_source")
+        if not source:
+            return
+        assumed = str(source).startswith("ASSUMED")
+        self.event(EventKind.WARNING if assumed else EventKind.FRAME_TIMES, "camera",
+                   f"frame times: {source}")
+        if assumed:
+            print(f"strainwatch: WARNING: camera: frame times: {source}", file=sys.stderr, flush=True)
+        else:
+            print(f"strainwatch: camera: frame times from {source}", flush=True)
 
     def _load_reader(self) -> None:
         src, link = self.load_source, self.load_link

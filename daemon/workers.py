@@ -118,12 +118,24 @@ class LatestSlot:
             if self._has:
                 self.skipped += 1
             self._item, self._has = item, True
-            self._cond.notify()
+            self._cond.notify_all()
+
+    def put_when_taken(self, item: Any, *, stop: threading.Event, poll_s: float = 0.25) -> bool:
+        """Put ``item`` once the item before it has been taken (nothing skipped): for a recording,
+        which has no deadline. False, and not put, when ``stop`` is set first."""
+        with self._cond:
+            while self._has and not self._closed:
+                if stop.is_set():
+                    return False
+                self._cond.wait(timeout=poll_s)
+            self._item, self._has = item, True
+            self._cond.notify_all()
+            return True
 
     def close(self) -> None:
         with self._cond:
             self._closed = True
-            self._cond.notify()
+            self._cond.notify_all()
 
     def get(self, timeout: float) -> Any:
         """The newest item; None on timeout; END once closed and empty."""
@@ -132,6 +144,7 @@ class LatestSlot:
                 return None
             if self._has:
                 item, self._item, self._has = self._item, None, False
+                self._cond.notify_all()  # a put_when_taken may wait for the slot to be free
                 return item
             return END
 

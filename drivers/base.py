@@ -244,6 +244,13 @@ class Camera(Source[Frame]):
         self._frames_lost = FramesLost()
 
     @property
+    def waits_for_reader(self) -> bool:
+        """True for a recording read as fast as it is asked for (a file camera at
+        ``pace=fast``): it has no deadline, so the daemon analyses every frame, waiting for the
+        analysis, instead of skipping to the newest as it must for a live camera."""
+        return False
+
+    @property
     def frames_lost(self) -> FramesLost:
         """Frames exposed (or shots fired) and never delivered since the camera was made."""
         return self._frames_lost

@@ -2,9 +2,12 @@
 
 Frames are delivered as grey 2-D arrays (colour is converted, 16-bit is kept) with ``index`` the
 position in the sequence and ``device_time`` the recorded time: media time for a video; for
-images ``index / fps`` when ``fps`` is given, else each file's modification time relative to the
-first file's. ``pace="recorded"`` delivers frames at their recorded intervals (from the first
-``read``), ``pace="fast"`` as fast as they are asked for.
+images ``index / fps`` when ``fps`` is given, else the moment of exposure the files' EXIF tags
+hold (a camera's JPEGs and TIFFs), else each file's modification time relative to the first
+file's when those rise from file to file, else the file-name order at one frame a second, said as
+an assumption. :attr:`FileCamera.time_source` says which was used, in words.
+``pace="recorded"`` delivers frames at their recorded intervals (from the first ``read``),
+``pace="fast"`` as fast as they are asked for.
 """
 from __future__ import annotations
 
@@ -19,6 +22,7 @@ import cv2
 import numpy as np
 
 from drivers.base import Camera, DeviceConfigError, EndOfStream, Frame
+from drivers.exif_time import exif_capture_time
 
 __all__ = ["FileCamera", "natural_key", "IMAGE_SUFFIXES", "VIDEO_SUFFIXES"]
 
@@ -55,6 +59,42 @@ def _to_grey(image: np.ndarray, source: str) -> np.ndarray:
             f"(convert the recording to 8/16-bit TIFF or PNG)"
         )
     return np.ascontiguousarray(grey)
+
+
+def image_times(files: list[str], *, fps: float | None) -> tuple[list[float], str]:
+    """Each image's recorded time (s, from the first) and where it came from, in words.
+
+    ``fps`` given: ``index / fps``. Else the EXIF capture times, if every file has one and they
+    rise in file-name order; else the modification times, if they rise; else the name order at
+    one frame a second. A time source that does not rise would give frames the same time (a copy
+    sets every modification time to the moment of copying), so it is not used.
+    """
+    n = len(files)
+    if fps is not None:
+        return [i / fps for i in range(n)], f"file-name order at the stated {fps:g} frames/s"
+    exif = []
+    for f in files:
+        t = exif_capture_time(f)
+        if t is None:
+            break
+        exif.append(t)
+    if len(exif) == n and _rising(exif):
+        return [t - exif[0] for t in exif], "EXIF capture times (DateTimeOriginal + SubSecTimeOriginal)"
+    why = ("the EXIF capture times do not rise in file-name order" if len(exif) == n and n > 1
+           else f"{os.path.basename(files[len(exif)])} has no EXIF capture time" if len(exif) < n
+           else "")
+    mtimes = [os.stat(f).st_mtime for f in files]
+    if _rising(mtimes):
+        return ([m - mtimes[0] for m in mtimes],
+                "file modification times" + (f" ({why}; if the files were copied these are "
+                                             "copy times: give ?fps=N)" if why else ""))
+    return ([float(i) for i in range(n)],
+            f"ASSUMED 1 frame/s in file-name order ({why or 'no capture time'}, and the "
+            "modification times do not rise): give the frame rate, e.g. file://...?fps=2")
+
+
+def _rising(times: list[float]) -> bool:
+    return len(times) < 2 or bool(np.all(np.diff(times) > 0))
 
 
 class FileCamera(Camera):
@@ -110,6 +150,8 @@ class FileCamera(Camera):
         self._pending: Frame | None = None
         self._media_fps: float | None = None
         self._last_encoded: tuple[bytes, str] | None = None
+        #: where the frames' times come from, in words (set on open)
+        self.time_source: str | None = None
 
     # --- opening -----------------------------------------------------------------------------
     def _do_open(self) -> None:
@@ -147,15 +189,10 @@ class FileCamera(Camera):
     def _open_images(self, files: list[str]) -> None:
         self.kind = "images"
         self._files = files
-        if self.fps is not None:
-            self._times = [i / self.fps for i in range(len(files))]
-            interval = 1.0 / self.fps
-        else:
-            mtimes = [os.stat(f).st_mtime for f in files]
-            self._times = [m - mtimes[0] for m in mtimes]
-            steps = np.diff(self._times)
-            interval = float(np.median(steps)) if steps.size else 1.0
-            interval = interval if interval > 0 else 1.0
+        self._times, self.time_source = image_times(files, fps=self.fps)
+        steps = np.diff(self._times)
+        interval = float(np.median(steps)) if steps.size else 1.0
+        interval = interval if interval > 0 else 1.0
         self._lap_span = self._times[-1] + interval
         first = self._load_image(0)  # fail early on an unreadable first file
         self._shape, self._dtype = first.shape, first.dtype
@@ -270,6 +307,10 @@ class FileCamera(Camera):
     def label(self) -> str:
         return f"file camera {self.path!r}"
 
+    @property
+    def waits_for_reader(self) -> bool:
+        return self.pace == "fast"
+
     def _do_read(self, timeout: float) -> Frame | None:
         """The next frame; None when ``pace="recorded"`` and it is not due within ``timeout`` s.
 
@@ -319,8 +360,8 @@ class FileCamera(Camera):
             "frames": len(self) if self.kind else None,
             "pace": self.pace,
             "fps": self.fps,
-            "time_source": ("fps" if self.fps is not None else
-                            "mtime" if self.kind == "images" else "media-time"),
+            "time_source": (self.time_source if self.kind == "images" else
+                            "fps" if self.fps is not None else "media-time"),
             "loop": self.loop,
             "shape": None if self._shape is None else list(self._shape),
             "dtype": None if self._dtype is None else str(self._dtype),

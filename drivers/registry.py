@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 from urllib.parse import parse_qsl, unquote, urlsplit
 
+from dic_core.frame_shaping import parse_region
 from drivers.base import Camera, DeviceConfigError, LoadSource
 
 CAMERA_SCHEMES = ("sim", "file", "v4l2", "gphoto2", "folder")
@@ -125,7 +126,12 @@ _GPHOTO2_OPTIONS = {"model": _Opt(str), "port": _Opt(str), "keep": _B,
 _FOLDER_OPTIONS = {"pattern": _Opt(str), "settle": _f(0, 3600), "poll": _f(0, 60, above=True),
                    "existing": _Opt(str, choices=("include", "skip")),
                    **_TRIGGER_OPTIONS, **_TRIGGER_OUTPUT_OPTIONS}
-_FILE_OPTIONS = {"pace": _Opt(str, choices=("fast", "recorded")), "fps": _FPS, "loop": _B}
+#: a region of interest and binning, for the big frames of DSLRs and machine-vision cameras
+_SHAPE_OPTIONS = {"roi": _Opt(str), "bin": _i(1, 16)}
+_GPHOTO2_OPTIONS.update(_SHAPE_OPTIONS)
+_FOLDER_OPTIONS.update(_SHAPE_OPTIONS)
+_FILE_OPTIONS = {"pace": _Opt(str, choices=("fast", "recorded")), "fps": _FPS, "loop": _B,
+                 **_SHAPE_OPTIONS}
 _OPTIONS = {"sim": _SIM_CAMERA_OPTIONS, "file": _FILE_OPTIONS, "v4l2": _V4L2_OPTIONS,
             "gphoto2": _GPHOTO2_OPTIONS, "folder": _FOLDER_OPTIONS}
 
@@ -156,6 +162,11 @@ def check_camera_url(url: str) -> dict:
         if "fourcc" in q and (len(q["fourcc"]) != 4 or not q["fourcc"].isascii()):
             raise DeviceConfigError(f"{url}: fourcc={q['fourcc']!r} must be four ASCII "
                                     "characters, e.g. MJPG or YUYV")
+    if "roi" in q:
+        try:
+            q["roi"] = parse_region(q["roi"])
+        except ValueError as err:
+            raise DeviceConfigError(f"{url}: roi={q['roi']!r}: {err}") from None
     if parts.scheme == "sim":
         w, h = q.get("width"), q.get("height")
         if w is not None and h is not None and w * h > SIM_MAX_PIXELS:
@@ -230,9 +241,22 @@ def _trigger_policy(url: str, q: dict):
 
 
 def open_camera(url: str, *, rig=None) -> Camera:
-    """A camera for ``url`` (not yet opened). ``rig`` is the SimulatedRig for sim:// URLs."""
-    parts = urlsplit(url)
+    """A camera for ``url`` (not yet opened). ``rig`` is the SimulatedRig for sim:// URLs.
+
+    ``roi=x,y,w,h`` and ``bin=N`` (file, folder and gphoto2 URLs) cut every frame to the region
+    and bin it (:class:`drivers.shaped_camera.ShapedCamera`).
+    """
     q = check_camera_url(url)
+    camera = _camera(url, q, rig)
+    if q.get("roi") is not None or q.get("bin", 1) > 1:
+        from drivers.shaped_camera import ShapedCamera
+
+        camera = ShapedCamera(camera, region=q.get("roi"), factor=q.get("bin", 1))
+    return camera
+
+
+def _camera(url: str, q: dict, rig) -> Camera:
+    parts = urlsplit(url)
     if parts.scheme == "sim":
         if rig is None:
             raise DeviceConfigError(f"{url}: a sim:// camera needs the simulated rig (simulation: section)")

@@ -104,3 +104,48 @@ def test_analyze_lays_the_live_daemons_grid_for_the_same_roi_step_and_subset(ima
     everywhere = grid_of(GridConfig(roi=(30, 25, 205, 180), step=15, subset_size=21),
                          np.asarray(render(seed=80)))
     assert len(everywhere) > len(live)
+
+
+def test_analyze_with_crop_and_bin_reports_in_pixels_of_the_whole_image(images, capsys):
+    """A known uniform strain, cut and binned by 2: the CSV's points and displacements are in
+    the whole image's pixels, so they match the truth as an unshaped run's do."""
+    d, ref, a, _ = images
+    out = d / "binned.csv"
+    h, w = cv2.imread(str(ref), cv2.IMREAD_UNCHANGED).shape
+    crop = (20, 16, w - 40, h - 32)
+    rc = main(["analyze", str(ref), str(a), "--crop", ",".join(map(str, crop)), "--bin", "2",
+               "--subset", "15", "--step", "6", "--strain-window", "5", "--out", str(out), "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["crop"] == list(crop) and summary["bin"] == 2
+    rows = _rows(out)
+    x = np.array([float(r["x"]) for r in rows])
+    y = np.array([float(r["y"]) for r in rows])
+    assert x.min() >= crop[0] and x.max() <= crop[0] + crop[2]
+    assert y.min() >= crop[1] and y.max() <= crop[1] + crop[3]
+    # a grid point of binned pixel (c, r) is at crop + 2 * (c, r) + 0.5 in the whole image
+    assert np.allclose((x - crop[0] - 0.5) / 2, np.round((x - crop[0] - 0.5) / 2))
+    ok = np.array([r["status"] == "converged" for r in rows])
+    # lost: only the left column, whose subsets touch the image's edge and move out of it
+    assert set(x[~ok]) <= {x.min()} and ok.mean() >= 0.9, summary
+    u = np.array([float(r["u"]) for r in rows])
+    err = (u - 0.01 * (x - CENTRE[0]))[ok]
+    assert np.sqrt(np.mean(err ** 2)) < 0.02, np.sqrt(np.mean(err ** 2))
+    exx = np.array([float(r["exx"]) for r in rows])
+    assert np.nanmedian(exx) == pytest.approx(0.01 + 0.5e-4, abs=3e-4)
+
+
+@pytest.mark.parametrize("extra, why", [
+    (["--bin", "0"], "--bin 0: give a binning factor from 1"),
+    (["--crop", "1,2,3"], "a region is four whole numbers"),
+    (["--crop", "0,0,5000,20"], "reaches past the"),
+    (["--bin", "16"], "smaller than one 21 px subset"),
+])
+def test_analyze_refuses_a_bad_crop_or_bin_with_the_reason(images, capsys, extra, why):
+    d, ref, a, _ = images
+    try:
+        rc = main(["analyze", str(ref), str(a), *extra, "--out", str(d / "bad.csv")])
+    except SystemExit as exit_:  # argparse refuses a malformed --crop itself
+        rc = exit_.code
+    assert rc == 2
+    assert why in capsys.readouterr().err

@@ -111,7 +111,7 @@ def test_the_kind_sets_are_made_of_event_kinds():
 def test_the_events_schema_lists_exactly_the_enum():
     v = Draft202012Validator(EVENT_SCHEMA)
     kind = EVENT_SCHEMA["properties"]["kind"]
-    assert kind["enum"] == [k.value for k in EventKind] and len(kind["enum"]) == len(EventKind) == 41
+    assert kind["enum"] == [k.value for k in EventKind] and len(kind["enum"]) == len(EventKind) == 42
     assert all(f"{k.value}: {k.description}" in kind["description"] for k in EventKind)
     for k in EventKind:
         assert v.is_valid(json.loads(json.dumps(Event(k, "daemon", "x", 1.0).to_json())))

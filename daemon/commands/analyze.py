@@ -2,11 +2,14 @@
 
 One row per point per deformed image: ``frame,x,y,u,v,exx,eyy,exy,zncc,status`` (frame: the
 image's position on the command line, the reference being 0; x, y in the reference image, px;
-u, v in px; Green-Lagrange strains; status as text). ``--json`` prints a summary.
+u, v in px of the whole image, also with ``--crop`` and ``--bin``; Green-Lagrange strains; status as
+text). ``--json`` prints a summary.
 """
 from __future__ import annotations
 
+import argparse
 import csv
+import dataclasses
 import json
 import sys
 import time
@@ -15,11 +18,19 @@ from pathlib import Path
 import numpy as np
 
 
-def _read_image(path: str) -> np.ndarray:
-    """A greyscale image (8 or 16 bit kept), its header checked before decoding."""
+def _read_image(path: str, args=None) -> np.ndarray:
+    """A greyscale image (8 or 16 bit kept), its header checked before decoding; cut to
+    ``--crop`` and binned by ``--bin`` when ``args`` gives them."""
+    from dic_core.frame_shaping import shape_frame
     from drivers.image_files import read_image
 
-    return read_image(path)
+    image = read_image(path)
+    if args is None or (args.crop is None and args.bin == 1):
+        return image
+    try:
+        return shape_frame(image, region=args.crop, factor=args.bin)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}; check --crop and --bin") from None
 
 
 def _read_roi(path: str | None):
@@ -49,6 +60,11 @@ def check_options(args) -> None:
         raise ValueError(f"--step {args.step}: give a grid step of 1 px or more")
     if args.strain_window < 3 or args.strain_window % 2 == 0:
         raise ValueError(f"--strain-window {args.strain_window}: give an odd number of 3 or more")
+    if args.bin < 1 or args.bin > 16:
+        raise ValueError(f"--bin {args.bin}: give a binning factor from 1 (off) to 16")
+    if args.roi is not None and (args.crop is not None or args.bin > 1):
+        raise ValueError("--roi shapes are in the pixels of the whole image: give them without "
+                         "--crop and --bin, or give the region as --crop alone")
     if args.search < 1:
         raise ValueError(f"--search {args.search}: give a search radius of 1 px or more")
     if not (args.prefilter >= 0 and np.isfinite(args.prefilter)):
@@ -57,12 +73,14 @@ def check_options(args) -> None:
         raise ValueError(f"--out {args.out} is a folder; give a CSV file name")
     if Path(args.out).parent.exists() and (bad := output_file_problem(args.out)):
         raise ValueError(bad)
-    check_image_series([args.reference, *args.deformed], min_side=args.subset,
+    check_image_series([args.reference, *args.deformed],
+                       min_side=args.subset if args.crop is None and args.bin == 1 else 1,
                        why_min=f"one {args.subset} px subset; use a smaller --subset")
 
 
 def run_analysis(args) -> dict:
     """Run the analysis described by the parsed ``args``; write the CSV; return the summary."""
+    from dic_core.frame_shaping import to_full_frame
     from dic_core.roi import MIN_SUBSET_CONTRAST, grid_points, roi_mask
     from dic_core.sequence import SequenceTracker
     from dic_core.strain import strain_at_points
@@ -74,7 +92,11 @@ def run_analysis(args) -> dict:
     # the first run compiles the kernels: said (on stderr), so that it does not seem to hang
     print(f"strainwatch analyze: {preparing_text()}", file=sys.stderr, flush=True)
     t_kernels = time.perf_counter()
-    ref = _read_image(args.reference)
+    ref = _read_image(args.reference, args)
+    if min(ref.shape) < args.subset:
+        raise ValueError(f"the image, cut and binned, is {ref.shape[1]} x {ref.shape[0]} px: "
+                         f"smaller than one {args.subset} px subset; use a smaller --subset, "
+                         "--bin or a larger --crop")
     roi = _read_roi(args.roi)
     # the live daemon's grid for the same ROI, step and subset: patternless subsets left out
     pts = grid_points(ref.shape, subset_size=args.subset, step=args.step, roi=roi, image=ref)
@@ -87,6 +109,7 @@ def run_analysis(args) -> dict:
                           shape_function=args.shape, mask=mask, search_radius=args.search,
                           spline_order=5 if args.interp == "quintic" else 3,
                           prefilter_sigma=args.prefilter)
+    xy = to_full_frame(pts, region=args.crop, factor=args.bin)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     n_conv = 0
@@ -96,7 +119,7 @@ def run_analysis(args) -> dict:
         w = csv.writer(fh)
         w.writerow(["frame", "x", "y", "u", "v", "exx", "eyy", "exy", "zncc", "status"])
         for frame, path in enumerate(args.deformed, start=1):
-            img = _read_image(path)
+            img = _read_image(path, args)
             t0 = time.perf_counter()
             r = seq.track(img)
             t_dic += time.perf_counter() - t0
@@ -106,8 +129,10 @@ def run_analysis(args) -> dict:
             s = strain_at_points(pts, u, v, subset_size=args.subset,
                                  strain_window=args.strain_window, step=float(args.step))
             names = [PointStatus(int(c)).name.lower() for c in r.status]
+            # points and displacements in pixels of the whole image, whatever --crop and --bin
+            u, v = u * args.bin, v * args.bin
             for k in range(len(pts)):
-                w.writerow([frame, f"{pts[k, 0]:.3f}", f"{pts[k, 1]:.3f}", f"{u[k]:.6f}",
+                w.writerow([frame, f"{xy[k, 0]:.3f}", f"{xy[k, 1]:.3f}", f"{u[k]:.6f}",
                             f"{v[k]:.6f}", f"{s.exx[k]:.7g}", f"{s.eyy[k]:.7g}",
                             f"{s.exy[k]:.7g}", f"{r.zncc[k]:.6f}", names[k]])
             n_conv += int(ok.sum())
@@ -123,7 +148,8 @@ def run_analysis(args) -> dict:
             "time_per_point_s": t_dic / max(1, n_total),
             "vsg_size_px": (args.strain_window - 1) * args.step + args.subset,
             "reference_updates": list(seq.updates), "interpolation": args.interp,
-            "prefilter_px": args.prefilter, "out": str(out)}
+            "prefilter_px": args.prefilter, "out": str(out),
+            "crop": None if args.crop is None else dataclasses.astuple(args.crop), "bin": args.bin}
 
 
 def _analyze(args) -> int:
@@ -137,12 +163,28 @@ def _analyze(args) -> int:
     return 0
 
 
+def _region(text: str):
+    from dic_core.frame_shaping import parse_region
+
+    try:
+        return parse_region(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def register(sub) -> None:
     p = sub.add_parser("analyze",
                        help="offline DIC: reference + deformed images -> CSV of u, v, strain")
     p.add_argument("reference", help="reference image (TIFF, PNG or JPEG, 8 or 16 bit)")
     p.add_argument("deformed", nargs="+", help="deformed images, in order")
     p.add_argument("--roi", help="ROI YAML: include/exclude lists of rectangle/polygon/circle")
+    p.add_argument("--crop", type=_region, metavar="X,Y,W,H",
+                   help="cut every image to this rectangle (pixels of the whole image) before "
+                        "anything else: for big DSLR frames")
+    p.add_argument("--bin", type=int, default=1, metavar="N",
+                   help="average N x N pixel blocks after the crop (default 1: off); --subset and "
+                        "--step are then in binned pixels, the CSV's x, y, u, v in the whole "
+                        "image's")
     p.add_argument("--subset", type=int, default=21, help="subset size, px (default 21)")
     p.add_argument("--step", type=int, default=10, help="grid step, px (default 10)")
     p.add_argument("--shape", choices=["auto", "affine", "quadratic"], default="auto",

@@ -13,15 +13,15 @@ from __future__ import annotations
 
 import time
 
-from drivers.base import Camera, DeviceDisconnected, Frame, FramesLost
+from drivers.base import Camera, DeviceDisconnected, Frame
+from drivers.camera_wrapper import WrappedCamera
 
 
-class UnpluggedCamera(Camera):
+class UnpluggedCamera(WrappedCamera):
     def __init__(self, camera: Camera, *, unplug_at_s: float, unplug_for_s: float) -> None:
-        super().__init__()
+        super().__init__(camera)
         if unplug_at_s < 0 or unplug_for_s < 0:
             raise ValueError("unplug_at_s and unplug_for_s are durations: give values >= 0")
-        self.camera = camera
         self.unplug_at_s = unplug_at_s
         self.unplug_for_s = unplug_for_s
         self._first_frame: float | None = None
@@ -49,13 +49,6 @@ class UnpluggedCamera(Camera):
             self._opened_after_pull = True
         self.camera.open()
 
-    def _do_close(self) -> None:
-        self.camera.close()
-
-    @property
-    def label(self) -> str:
-        return self.camera.label
-
     def _do_read(self, timeout: float) -> Frame | None:
         if self._unplugged() or self._pulled():
             self.unplugs += 1
@@ -64,20 +57,6 @@ class UnpluggedCamera(Camera):
         if frame is not None and self._first_frame is None:
             self._first_frame = time.monotonic()
         return frame
-
-    @property
-    def wants_observations(self) -> bool:
-        return self.camera.wants_observations
-
-    def observe(self, observation):
-        return self.camera.observe(observation)
-
-    def events(self) -> list[tuple[float, str, str]]:
-        return self.camera.events()
-
-    @property
-    def frames_lost(self) -> FramesLost:
-        return self.camera.frames_lost
 
     def describe(self) -> dict:
         return {**self.camera.describe(), "fault": {"unplug_at_s": self.unplug_at_s,
