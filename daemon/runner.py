@@ -110,10 +110,23 @@ def serve_web_viewer(*, grpc_port: int | None = None, web_port: int | None = Non
     return ServedViewer(proc, grpc_url, f"http://127.0.0.1:{web_port}/?url={grpc_url}")
 
 
+#: The Rerun SDK's batches are cut at this size. Its default (2 MiB) made the daemon's memory grow
+#: by about 25 MB per 1000 frames of the live view (a 250 kB JPEG, points, arrows, tags, curves
+#: and loads per frame; bench/soak.py), steadily over hours, in the SDK's native memory (the
+#: Python heap and the Arrow pool stay flat). Cut at 64 KiB, each picture is a batch of its own
+#: and the growth falls to about 5 MB per 1000 frames, without more CPU.
+VIEW_FLUSH_NUM_BYTES = 256 * 1024
+#: How long a logged item may wait in a batch: the SDK's own defaults, 0.2 s into a file and
+#: 8 ms to a viewer (live).
+VIEW_FLUSH_TICK_S = {"file": 0.2, "viewer": 0.008, "serve": 0.008}
+
+
 def open_recording(sink: Sink, rrd_path: Path | None, *, application_id: str = "strainwatch",
                    with_specimen: bool = True):
     """A Rerun recording stream with its sink set up; returns (stream, served viewer or None)."""
-    rec = rr.RecordingStream(application_id)
+    batching = rr.ChunkBatcherConfig(flush_num_bytes=VIEW_FLUSH_NUM_BYTES,
+                                     flush_tick=VIEW_FLUSH_TICK_S.get(sink, 0.2))
+    rec = rr.RecordingStream(application_id, batcher_config=batching)
     served = None
     bp = blueprint(with_specimen=with_specimen)
     if sink == "file":
