@@ -111,10 +111,10 @@ def serve_web_viewer(*, grpc_port: int | None = None, web_port: int | None = Non
 
 
 #: The Rerun SDK's batches are cut at this size. Its default (2 MiB) made the daemon's memory grow
-#: by about 25 MB per 1000 frames of the live view (a 250 kB JPEG, points, arrows, tags, curves
-#: and loads per frame; bench/soak.py), steadily over hours, in the SDK's native memory (the
-#: Python heap and the Arrow pool stay flat). Cut at 64 KiB, each picture is a batch of its own
-#: and the growth falls to about 5 MB per 1000 frames, without more CPU.
+#: by 15-25 MB per 1000 frames of the live view (a 250 kB JPEG, points, arrows, tags, curves and
+#: loads per frame), steadily over hours, in the SDK's native memory (the Python heap and the
+#: Arrow pool stay flat). At 256 KiB it grows 2.6 MB per 1000 frames, at the same CPU and .rrd
+#: size (bench/view_memory.py).
 VIEW_FLUSH_NUM_BYTES = 256 * 1024
 #: How long a logged item may wait in a batch: the SDK's own defaults, 0.2 s into a file and
 #: 8 ms to a viewer (live).
