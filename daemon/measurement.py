@@ -214,6 +214,14 @@ class Measurement:
         return f"frame {self._ref_frames[0]}" if self._ref_frames else "not taken yet"
 
     @property
+    def band_sizes(self) -> tuple[int, int] | None:
+        """The subsets of each gauge mark's band (1 each for single subsets); None before the
+        reference is taken, or without an extensometer."""
+        if self._layout is None:
+            return None
+        return len(self._layout.band_a), len(self._layout.band_b)
+
+    @property
     def reference_ready(self) -> bool:
         """Whether the reference is settled: taken, and (with ``reference_frames`` > 1) every
         frame at rest averaged in or the collection ended."""

@@ -37,6 +37,8 @@ from daemon.clock_sync import DeviceClock
 from daemon.config import RunConfig
 from daemon.control_messages import ControlReply, ControlRequest
 from daemon.events import Event, EventKind
+from daemon.extensometer_watch import ExtensometerWatch
+from daemon.run_health import report
 from daemon.field_hook import FieldHook
 from daemon.live_view import LiveView
 from daemon.load_history import LoadHistory
@@ -120,6 +122,7 @@ class Run:
                                            stop=self.stop_event,
                                            give_up_after_s=config.load.give_up_after_s)
                           if load_source else None)
+        self._ext_watch = ExtensometerWatch()
         self._watch = RunWatch(camera, load_source, history=self.history, summary=self.summary,
                                machine=machine, event=self.event, t_start=self.t_start)
         self.notices = self._watch.notices
@@ -302,6 +305,10 @@ class Run:
             if result.extensometer is not None:
                 self._last["strain"] = result.extensometer.strain
                 self._control.strains.add(frame.host_time, self._last["strain"])
+                self._ext_watch.band_sizes = self.measurement.band_sizes
+                for kind, text in self._ext_watch.see(frame.index, result.extensometer):
+                    report(self.event, self._watch.notices, "extensometer", (kind, text),
+                           time.monotonic())
             self._control.last_frame = (frame, result)
             if self.field is not None and self.measurement.reference_ready:
                 self.field.offer(frame, result.test_time)
@@ -411,6 +418,7 @@ class Run:
         self.summary.longest_load_gap_s = self._watch.load_silence.longest_s
         self.event(EventKind.STOP, "daemon", f"run stopped: {self.summary.stop_reason or 'stop requested'}")
         self.summary.frames_skipped_by_analysis = self._slot.skipped
+        self.summary.extensometer = self._ext_watch.summary()
         self.summary.last_strain = self._last["strain"]
         self.summary.mcap_path = self.recorder.path
         # what the devices say of themselves at the end (a camera's frames exposed, dropped)

@@ -40,6 +40,8 @@ class RunSummary:
     expects_load: bool = False
     #: the longest stretch without a load sample while the run went on, s
     longest_load_gap_s: float = 0.0
+    #: what the extensometer's marks went through (None: both whole in every frame)
+    extensometer: str | None = None
 
     @property
     def restarts(self) -> int:
@@ -84,6 +86,8 @@ def summary_text(s: RunSummary, extra: dict[str, Any] | None = None) -> str:
         lines.append(f"device reconnections: {s.restarts} (the gaps are events in the log)")
     if any(s.dropped.values()):
         lines.append(f"DROPPED: {s.dropped}")
+    if s.extensometer:
+        lines.append(f"EXTENSOMETER: {s.extensometer}")
     if s.last_strain is not None:
         lines.append(f"final extensometer strain: {100 * s.last_strain:.3f} %")
     for k, v in (extra or {}).items():

@@ -301,13 +301,21 @@ class MarkFit:
         return not bool(np.all(np.isfinite(self.displacement)))
 
 
+#: Converged subsets a band needs to measure its mark (fewer: the mark is lost this frame).
+MIN_BAND_POINTS = 3
+
+
 def fit_mark(points, u, v, status, sigma_u, sigma_v, mark, *, angle_deg: float = 0.0) -> MarkFit:
     """A gauge mark's displacement from the tracked subsets of its band (or its one subset).
 
-    The mark is lost unless its one subset converged, or at least half of its band's did. Band
-    points are weighted by ``1 / (sigma_u^2 + sigma_v^2)``, each subset's own stated uncertainty;
-    equal weights where any converged subset states none (zero: a single subset, or the
-    reference frame against itself, whose residual is zero).
+    The mark is lost unless its one subset converged, or at least :data:`MIN_BAND_POINTS` of its
+    band's did (and they span the band: an affine fit needs three points off one line). A band
+    that lost subsets is measured from the rest (with the larger uncertainty they give, and
+    their number in the reading's ``band_points_used``), not dropped: on real frames a grip, a
+    marker line or glare takes part of a band for many frames. Band points are weighted by
+    ``1 / (sigma_u^2 + sigma_v^2)``, each subset's own stated uncertainty; equal weights where any
+    converged subset states none (zero: a single subset, or the reference frame against itself,
+    whose residual is zero).
 
     Parameters
     ----------
@@ -329,7 +337,7 @@ def fit_mark(points, u, v, status, sigma_u, sigma_v, mark, *, angle_deg: float =
     p = np.asarray(points, dtype=np.float64)
     conv = np.asarray(status) == PointStatus.CONVERGED
     nan2 = np.array([np.nan, np.nan])
-    if len(conv) == 0 or conv.mean() < (1.0 if len(conv) == 1 else 0.5):
+    if len(conv) == 0 or conv.sum() < min(len(conv), MIN_BAND_POINTS):
         return MarkFit(nan2, int(conv.sum()), nan2, nan2)
     uu = np.where(conv, np.asarray(u, dtype=np.float64), np.nan)
     vv = np.where(conv, np.asarray(v, dtype=np.float64), np.nan)

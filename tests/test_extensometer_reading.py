@@ -95,20 +95,23 @@ def test_strain_and_width_on_a_plane_match_the_image_for_a_uniform_scale():
                         angle_deg=0.0) is None
 
 
-def test_a_mark_is_lost_below_half_its_band_and_says_which():
+def test_a_mark_keeps_the_subsets_it_has_left_and_is_lost_only_below_three():
+    """A band that lost most of its subsets still measures its mark from the rest, exactly for a
+    uniform strain, with the larger uncertainty they give; below 3 the mark is lost, by name."""
     layout = extensometer_layout(A, B, **BAND)
+    full = read_extensometer(layout, _result(layout.points))
     status = np.full(42, PointStatus.CONVERGED, np.int8)
-    status[21:21 + 11] = PointStatus.LOST  # 10 of mark B's 21 subsets left: below half
+    status[21:21 + 16] = PointStatus.LOST  # 5 of mark B's 21 subsets left, at one end of the band
+    r = read_extensometer(layout, _result(layout.points, status=status))
+    assert r.status is ExtensometerStatus.CONVERGED and r.band_points_used == (21, 5)
+    assert r.strain == pytest.approx(EXX, abs=1e-13)
+    assert r.strain_sigma > full.strain_sigma  # fewer subsets, one-sided: a larger uncertainty
+    status[21:21 + 19] = PointStatus.LOST  # 2 left: too few for a fit
     r = read_extensometer(layout, _result(layout.points, status=status))
     assert r.status is ExtensometerStatus.MARK_B_LOST and not r.converged
     assert r.strain is None and r.length_px is None and r.transverse_strain is None
-    assert r.strain_sigma is None and r.band_points_used == (21, 10)
+    assert r.strain_sigma is None and r.band_points_used == (21, 2)
     assert np.all(np.isnan(r.current_b)) and np.all(np.isfinite(r.current_a))
-    status[21:21 + 11] = PointStatus.CONVERGED
-    status[21:21 + 10] = PointStatus.DIVERGED  # 11 of 21 left: enough, the fit still exact
-    r = read_extensometer(layout, _result(layout.points, status=status))
-    assert r.status is ExtensometerStatus.CONVERGED and r.band_points_used == (21, 11)
-    assert r.strain == pytest.approx(EXX, abs=1e-13)
     # a single subset must converge itself: low correlation loses its mark
     single = extensometer_layout(A, B)
     for lost, want in (([1, 0], ExtensometerStatus.MARK_A_LOST),

@@ -38,11 +38,11 @@ def recording(tmp_path_factory) -> Path:
     return folder
 
 
-def _run(tmp_path: Path, url: str) -> tuple:
+def _run(tmp_path: Path, url: str, **tracking) -> tuple:
     config = tmp_path / "replay.yaml"
     # a dense grid: the analysis of a frame takes longer than reading the next one
     config.write_text(yaml.safe_dump({"camera": {"url": url}, "tracking": {
-        "grid": {"roi": [60, 60, 520, 360], "step": 16, "subset_size": 31}}}))
+        "grid": {"roi": [60, 60, 520, 360], "step": 16, "subset_size": 31}, **tracking}}))
     out = tmp_path / "run"
     done = strainwatch("run", "-c", str(config), "--headless", "--out", str(out), "--rrd",
                        str(tmp_path / "run.rrd"), "--socket", str(tmp_path / "c.sock"))
@@ -77,3 +77,30 @@ def test_a_recording_without_capture_times_is_timed_by_an_assumption_it_warns_of
     assert "frame times: ASSUMED 1 frame/s in file-name order" in done.stderr
     assert "give the frame rate, e.g. file://...?fps=2" in done.stderr
     assert [r["device_time"] for r in log.messages["/results"]] == [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]
+
+
+def test_a_mark_that_loses_part_of_its_band_keeps_the_rest_and_the_run_says_so(tmp_path, recording):
+    """Glare over the top of mark B's band from frame 8 on (a third of its subsets see a blank):
+    the strain goes on from the rest, exactly enough, and the events and summary say so."""
+    folder = tmp_path / "glare"
+    folder.mkdir()
+    for i, path in enumerate(sorted(recording.glob("*.JPG"))):
+        with Image.open(path) as im:
+            image = np.array(im)
+            exif = im.getexif()
+        if i >= 8:
+            image[150:222, 420:500] = 250  # over mark B's top subsets
+        Image.fromarray(image).save(folder / path.name, quality=95, exif=exif)
+    done, log = _run(tmp_path, f"file://{folder}?pace=fast", extensometer={
+        "point_a": [160.0, 240.0], "point_b": [460.0, 240.0], "subset_size": 31,
+        "band": {"half_length_px": 0, "half_width_px": 60, "step_px": 15}})
+    assert done.returncode == 0, done.stderr
+    events = [e["text"] for e in log.messages["/events"] if e["text"].startswith("extensometer:")]
+    assert events[0].startswith("extensometer: mark B measured from ") and "of 9 subsets of its " \
+        "band from frame 8" in events[0], events
+    assert "EXTENSOMETER: a strain in 24 of 24 analysed frames, mark B on part of its band in 16" \
+        in done.stdout
+    assert "extensometer: mark B measured from" in done.stderr  # on the console as it happened
+    strains = [r["extensometer"]["strain"] for r in log.messages["/results"]]
+    truth = 0.0005 * np.arange(FRAMES)
+    np.testing.assert_allclose(strains, truth, atol=1e-4)
