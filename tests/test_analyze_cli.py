@@ -38,7 +38,11 @@ def test_analyze_writes_one_row_per_point_and_image(images, capsys):
     rc = main(["analyze", str(ref), str(a), str(b), "--subset", "21", "--step", "10",
                "--strain-window", "7", "--out", str(out), "--json"])
     assert rc == 0
-    summary = json.loads(capsys.readouterr().out)
+    said = capsys.readouterr()
+    summary = json.loads(said.out)  # stdout holds the JSON alone
+    # progress goes to stderr with --json too: the kernels, then each frame
+    assert "DIC kernels ready, first frame done in" in said.err
+    assert "frame 1/2: 100.0 % converged" in said.err and "frame 2/2: 100.0 % converged" in said.err
     rows = _rows(out)
     assert list(rows[0]) == ["frame", "x", "y", "u", "v", "exx", "eyy", "exy", "zncc", "status"]
     assert {r["frame"] for r in rows} == {"1", "2"}

@@ -140,9 +140,9 @@ def run_analysis(args) -> dict:
             if frame == 1:
                 print(f"strainwatch analyze: DIC kernels ready, first frame done in "
                       f"{time.perf_counter() - t_kernels:.1f} s", file=sys.stderr, flush=True)
-            if not args.json:
-                print(f"frame {frame}/{len(args.deformed)}: {ok.mean() * 100:.1f} % converged",
-                      file=sys.stderr)
+            # progress on stderr, with --json too (its summary alone goes to stdout)
+            print(f"frame {frame}/{len(args.deformed)}: {ok.mean() * 100:.1f} % converged",
+                  file=sys.stderr, flush=True)
     return {"points": int(len(pts)), "frames": len(args.deformed),
             "converged_fraction": n_conv / max(1, n_total),
             "time_per_point_s": t_dic / max(1, n_total),
