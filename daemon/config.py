@@ -216,6 +216,12 @@ class TrackingConfig(_Strict):
     grid: GridConfig | None = None
     dots: DotsConfig | None = None
     search_radius: int = Field(default=40, ge=2, le=400)
+    #: A subset is accepted when its zero-normalised correlation with the reference reaches this
+    #: (1: identical up to brightness and contrast). 0.9 suits a speckle pattern; a natural or
+    #: low-contrast texture (a bare metal or composite surface, DSLR frames through glare)
+    #: correlates lower at the same accuracy: 0.8 keeps its subsets. Below the threshold a point
+    #: is low_correlation for that frame and tried again at the next.
+    min_zncc: float = Field(default=0.9, ge=0.3, lt=1.0)
     #: auto: affine subsets, quadratic where the subset is not affine (dic_core.shape_choice).
     #: The live default stays affine: with auto the extensometer's reference averaged over 8
     #: frames at rest removes less of the reference's noise (tests/test_gauge_band.py: ratio

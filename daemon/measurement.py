@@ -234,14 +234,14 @@ class Measurement:
             self._ext = SubsetTracker(reference, self._layout.points,
                                       subset_size=cfg.extensometer.subset_size,
                                       shape_function=cfg.shape_function,
-                                      search_radius=cfg.search_radius)
+                                      search_radius=cfg.search_radius, min_zncc=cfg.min_zncc)
         if cfg.grid is not None:
             self._grid_points = grid_of(cfg.grid, reference)
             if len(self._grid_points):
                 self._grid = SubsetTracker(reference, self._grid_points,
                                            subset_size=cfg.grid.subset_size,
                                            shape_function=cfg.shape_function,
-                                           search_radius=cfg.search_radius)
+                                           search_radius=cfg.search_radius, min_zncc=cfg.min_zncc)
         self._dots = DotTracker(cfg.dots, self.mapping) if cfg.dots is not None else None
         self._started = True
         self._ref_sum = np.asarray(reference, dtype=np.float64).copy()

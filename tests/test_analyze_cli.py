@@ -153,3 +153,26 @@ def test_analyze_refuses_a_bad_crop_or_bin_with_the_reason(images, capsys, extra
         rc = exit_.code
     assert rc == 2
     assert why in capsys.readouterr().err
+
+
+def test_the_acceptance_threshold_is_a_setting(tmp_path, capsys):
+    """Noisy frames (35 grey levels) correlate at about 0.87: refused as low correlation at the
+    speckle default of 0.9, accepted, and right, at --min-zncc 0.7."""
+    ref, cur = tmp_path / "ref.png", tmp_path / "cur.png"
+    cv2.imwrite(str(ref), render(seed=1, noise=35))
+    cv2.imwrite(str(cur), render(S.Translation(0.3, 0.0), seed=2, noise=35))
+    fractions = {}
+    for threshold in ("0.9", "0.7"):
+        out = tmp_path / f"t{threshold}.csv"
+        assert main(["analyze", str(ref), str(cur), "--min-zncc", threshold, "--out", str(out),
+                     "--json"]) == 0
+        fractions[threshold] = json.loads(capsys.readouterr().out)["converged_fraction"]
+        rows = _rows(out)
+        if threshold == "0.7":
+            u = np.array([float(r["u"]) for r in rows if r["status"] == "converged"])
+            assert abs(np.median(u) - 0.3) < 0.03  # 0.08 px per point at this noise
+        else:
+            assert {r["status"] for r in rows} >= {"low_correlation"}
+    assert fractions["0.9"] < 0.5 and fractions["0.7"] > 0.98, fractions
+    assert main(["analyze", str(ref), str(cur), "--min-zncc", "1.2", "--out", str(tmp_path / "x.csv")]) == 2
+    assert "--min-zncc 1.2: give a correlation from 0.3 to below 1" in capsys.readouterr().err

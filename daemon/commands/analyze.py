@@ -60,6 +60,8 @@ def check_options(args) -> None:
         raise ValueError(f"--step {args.step}: give a grid step of 1 px or more")
     if args.strain_window < 3 or args.strain_window % 2 == 0:
         raise ValueError(f"--strain-window {args.strain_window}: give an odd number of 3 or more")
+    if not 0.3 <= args.min_zncc < 1.0:
+        raise ValueError(f"--min-zncc {args.min_zncc}: give a correlation from 0.3 to below 1")
     if args.bin < 1 or args.bin > 16:
         raise ValueError(f"--bin {args.bin}: give a binning factor from 1 (off) to 16")
     if args.roi is not None and (args.crop is not None or args.bin > 1):
@@ -108,7 +110,7 @@ def run_analysis(args) -> dict:
     seq = SequenceTracker(ref, pts, reference_mode=args.reference_mode, subset_size=args.subset,
                           shape_function=args.shape, mask=mask, search_radius=args.search,
                           spline_order=5 if args.interp == "quintic" else 3,
-                          prefilter_sigma=args.prefilter)
+                          prefilter_sigma=args.prefilter, min_zncc=args.min_zncc)
     xy = to_full_frame(pts, region=args.crop, factor=args.bin)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -194,6 +196,9 @@ def register(sub) -> None:
                    help="strain window, grid points per side (odd, default 9)")
     p.add_argument("--reference", choices=["fixed", "incremental"], default="fixed",
                    dest="reference_mode", help="fixed or incremental reference (default fixed)")
+    p.add_argument("--min-zncc", type=float, default=0.9, dest="min_zncc",
+                   help="accept a subset when its correlation with the reference reaches this "
+                        "(default 0.9, for speckle; 0.8 for natural or low-contrast textures)")
     p.add_argument("--search", type=int, default=30, help="re-seed search radius, px (default 30)")
     # Defaults from bench/accuracy.py: the quintic spline with a 0.5 px Gaussian pre-filter keeps
     # the interpolation bias under 0.0005 px on synthetic and DIC Challenge images.
