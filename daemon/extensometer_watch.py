@@ -5,11 +5,17 @@ before, a mark lost for 99 of 103 frames left nothing in the events or the summa
 
 Only changes are said (whole -> partial -> lost and back), not every frame's count: a band that
 flickers between 17 and 18 of 21 subsets is one event, not hundreds.
+
+A jump of the specimen between two analysed frames (a grip slipping: tens of pixels at once) is
+said too, with the strain's change across it: the tracker re-acquires the marks, and a strain
+that jumps with them is not to be trusted without a look at those frames.
 """
 from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from daemon.events import EventKind
 from dic_core.extensometer_reading import ExtensometerReading, ExtensometerStatus as S
@@ -31,7 +37,11 @@ class ExtensometerWatch:
     """
 
     band_sizes: tuple[int, int] | None = None
+    #: the marks moving together by more than this between two analysed frames is a jump, px
+    jump_px: float = 10.0
     frames: int = 0
+    jumps: int = 0
+    _last: tuple[int, np.ndarray, float | None] | None = field(default=None, repr=False)
     frames_with_strain: int = 0
     #: frames in which each mark (A, B) was measured from part of its band / was lost
     frames_partial: list[int] = field(default_factory=lambda: [0, 0])
@@ -43,6 +53,7 @@ class ExtensometerWatch:
             return []
         self.frames += 1
         self.frames_with_strain += reading.strain is not None
+        jump = self._jump(frame, reading)
         used = reading.band_points_used
         lost = (reading.status in (S.MARK_A_LOST, S.BOTH_MARKS_LOST),
                 reading.status in (S.MARK_B_LOST, S.BOTH_MARKS_LOST))
@@ -74,14 +85,35 @@ class ExtensometerWatch:
             else:
                 events.append((EventKind.REFERENCE, f"extensometer: mark {name}'s whole band "
                                f"converges again from frame {frame}"))
-        return events
+        return ([jump] if jump else []) + events
+
+    def _jump(self, frame: int, reading: ExtensometerReading) -> tuple[EventKind, str] | None:
+        """The specimen's jump since the last frame with both marks, if it moved more than
+        ``jump_px`` as a whole."""
+        if reading.strain is None:
+            return None
+        centre = 0.5 * (np.asarray(reading.current_a) + np.asarray(reading.current_b))
+        last, self._last = self._last, (frame, centre, reading.strain)
+        if last is None:
+            return None
+        moved = float(np.hypot(*(centre - last[1])))
+        if moved <= self.jump_px:
+            return None
+        self.jumps += 1
+        change = "" if last[2] is None else \
+            f"; the strain changed by {100 * (reading.strain - last[2]):+.3f} % across it"
+        return (EventKind.WARNING, f"extensometer: the specimen jumped {moved:.1f} px between "
+                f"frames {last[0]} and {frame} (a grip slipping?) and was found again{change}: "
+                "check those frames before trusting the strain across the jump")
 
     def summary(self) -> str | None:
         """One line for the run's summary; None when every frame had both marks whole."""
         if self.frames == 0 or (self.frames_with_strain == self.frames
-                                and not any(self.frames_partial)):
+                                and not any(self.frames_partial) and not self.jumps):
             return None
         parts = [f"a strain in {self.frames_with_strain} of {self.frames} analysed frames"]
+        if self.jumps:
+            parts.append(f"{self.jumps} jump(s) of the specimen (see the events)")
         for i, name in enumerate("AB"):
             if self.frames_lost[i]:
                 parts.append(f"mark {name} lost in {self.frames_lost[i]}")

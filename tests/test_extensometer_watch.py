@@ -51,3 +51,27 @@ def test_a_run_whose_marks_stay_whole_says_nothing():
     watch = ExtensometerWatch(band_sizes=(21, 21))
     assert all(watch.see(i, _reading(0)) == [] for i in range(5))
     assert watch.see(5, None) == [] and watch.summary() is None
+
+
+def _shifted(shift_x: float, exx: float):
+    p = LAYOUT.points
+    n = len(p)
+    r = TrackResult(points=p, u=shift_x + exx * (p[:, 0] - 320), v=np.zeros(n),
+                    zncc=np.full(n, 0.99), iterations=np.full(n, 3),
+                    status=np.full(n, PointStatus.CONVERGED, np.int8), sigma_u=np.full(n, 0.01),
+                    sigma_v=np.full(n, 0.01))
+    return read_extensometer(LAYOUT, r)
+
+
+def test_a_jump_of_the_specimen_is_said_with_the_strain_change_across_it():
+    """A grip slip: 25 px at once between frames 2 and 3, the strain jumping 0.3 % with it."""
+    watch = ExtensometerWatch(band_sizes=(21, 21))
+    steps = [(0.0, 1e-3), (0.5, 1.1e-3), (1.0, 1.2e-3), (26.0, 4.2e-3), (26.5, 4.3e-3)]
+    said = [watch.see(i, _shifted(x, e)) for i, (x, e) in enumerate(steps)]
+    assert [len(s) for s in said] == [0, 0, 0, 1, 0]
+    kind, text = said[3][0]
+    assert kind is EventKind.WARNING
+    assert text == ("extensometer: the specimen jumped 25.0 px between frames 2 and 3 (a grip "
+                    "slipping?) and was found again; the strain changed by +0.300 % across it: "
+                    "check those frames before trusting the strain across the jump")
+    assert watch.jumps == 1 and "1 jump(s) of the specimen" in watch.summary()
