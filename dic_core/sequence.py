@@ -85,6 +85,8 @@ class SequenceTracker:
         self.feature_fallback = float(feature_fallback)
         self.feature_method = feature_method
         self._ref_image = np.asarray(reference)
+        #: the first reference, against which points lost at an update are found again
+        self._first = np.asarray(reference)
         self._mask = tracker_options.get("mask")
         self._tracker = SubsetTracker(reference, self.points, **tracker_options)
         self.npar = self._tracker.npar
@@ -165,6 +167,40 @@ class SequenceTracker:
         return TrackResult(points=self.points.copy(), u=u, v=v, zncc=zn, iterations=it,
                            status=st, params=params, sigma_u=su, sigma_v=sv, second_order=second)
 
+    def _reacquire(self, converged: np.ndarray, image: np.ndarray, k: int = 4) -> np.ndarray:
+        """The points that are not in the new reference, found again in ``image`` against the
+        *first* reference, so that a point lost to glare or a shadow comes back once it
+        correlates again instead of being dropped for the rest of the test.
+
+        Each starts from its ``k`` nearest converged neighbours, extrapolated to it with their
+        own deformation gradients (``U_n + (F_n - I)(X - X_n)``, inverse-distance weighted);
+        its displacement and gradient are then measured, not extrapolated: a point comes back
+        only where it converges with the tracker's correlation threshold. Returns the indices
+        of the points back (their ``_U`` and ``_F`` set)."""
+        lost = np.setdiff1d(np.arange(len(self.points)), converged)
+        if len(lost) == 0 or len(converged) < 3:
+            return lost[:0]
+        X = self.points
+        d = np.hypot(*(X[lost][:, None, :] - X[converged][None, :, :]).transpose(2, 0, 1))
+        near = np.argsort(d, axis=1)[:, :min(k, len(converged))]
+        w = 1.0 / np.maximum(np.take_along_axis(d, near, axis=1), 1e-9)
+        n_idx = converged[near]
+        grad = self._F[n_idx] - np.eye(2)
+        guess_u = self._U[n_idx] + np.einsum("mkij,mkj->mki", grad, X[lost][:, None, :] - X[n_idx])
+        guess_u = (w[..., None] * guess_u).sum(axis=1) / w.sum(axis=1)[:, None]
+        guess_g = (w[..., None, None] * grad).sum(axis=1) / w.sum(axis=1)[:, None, None]
+        iv = _index_v(self.npar)
+        params = np.zeros((len(lost), self.npar))
+        params[:, 0], params[:, iv] = guess_u[:, 0], guess_u[:, 1]
+        params[:, 1], params[:, 2] = guess_g[:, 0, 0], guess_g[:, 0, 1]
+        params[:, iv + 1], params[:, iv + 2] = guess_g[:, 1, 0], guess_g[:, 1, 1]
+        opts = {**self._opts, "patch_mode": True}
+        r = SubsetTracker(self._first, X[lost], **opts).track(image, guess=params, reseed=False)
+        back = r.status == PointStatus.CONVERGED
+        self._U[lost[back]] = np.c_[r.u[back], r.v[back]]
+        self._F[lost[back]] = np.eye(2) + _grad_from_params(r.params[back], self.npar)
+        return lost[back]
+
     def _maybe_update(self, image: np.ndarray, r: TrackResult) -> None:
         ok = r.status == PointStatus.CONVERGED
         if not ok.any():
@@ -177,6 +213,7 @@ class SequenceTracker:
         Finc = np.eye(2) + g
         self._U[idx] += np.c_[r.u[ok], r.v[ok]]
         self._F[idx] = Finc @ self._F[idx]
+        idx = np.sort(np.concatenate([idx, self._reacquire(idx, image)]))
         self._alive[:] = False
         self._alive[idx] = True
         self._idx = idx

@@ -64,3 +64,32 @@ def test_zncc_seed_finds_an_integer_shift():
     u, v, c = zncc_seed(render(seed=50), render(S.Translation(13.0, -7.0), seed=51),
                         (120, 100), subset_size=31, search_radius=20)
     assert (u, v) == (13.0, -7.0) and c > 0.9
+
+
+def test_points_lost_at_a_reference_update_come_back_when_they_correlate_again():
+    """Glare over part of the specimen in frames 2-3, while the incremental reference moves on
+    at every frame: the points under it fail, and once the glare is gone they are found again
+    against the first reference, on the true displacement (before, they were dropped for the
+    rest of the test)."""
+    pts = grid_points(SHAPE, subset_size=21, step=12, border=0)
+    pts = pts[np.abs(pts[:, 0] - CENTRE[0]) <= 60]
+    seq = SequenceTracker(render(seed=60), pts, reference_mode="incremental", subset_size=21,
+                          update_strain=0.004)  # a new reference at every frame
+    glare = (slice(60, 110), slice(70, 130))
+    # the points whose whole 21 px subset the glare covers
+    under = (pts[:, 1] >= 70) & (pts[:, 1] <= 100) & (pts[:, 0] >= 80) & (pts[:, 0] <= 120)
+    assert under.sum() >= 6
+    strains = np.linspace(0.005, 0.04, 7)
+    for k, e in enumerate(strains):
+        img = render(S.UniformStrain(e, centre=CENTRE), seed=61 + k)
+        if k in (2, 3):
+            img = img.copy()
+            img[glare] = 250
+        r = seq.track(img)
+        if k == 3:
+            assert not (r.status[under] == PointStatus.CONVERGED).any()
+    assert len(seq.updates) >= 6
+    ut, vt = S.UniformStrain(strains[-1], centre=CENTRE).displacement(*pts.T)
+    err = np.hypot(r.u - ut, r.v - vt)
+    assert (r.status[under] == PointStatus.CONVERGED).all()
+    assert err[under].max() < 0.03, err[under]
