@@ -66,10 +66,11 @@ def test_stream_with_faults_matches_model_exactly():
     assert t[0] == report["first_t"] and t[-1] == report["last_t"]
     test_t = clock.test_time(clock.epoch + t[-1])
     assert test_t <= model.end_s < test_t + 2 * speed / rate
-    # one line per tick: the only gaps are the ticks that reported overload
+    # one line per tick: the only gaps are the ticks that reported overload, and those a
+    # simulator starved of CPU skipped (it says how many; 2 beside 6 CPU hogs)
     ticks = np.diff(t) * rate
     np.testing.assert_allclose(ticks, np.round(ticks), atol=3e-3)
-    assert np.round(ticks).sum() - len(ticks) == report["overload_lines"]
+    assert np.round(ticks).sum() - len(ticks) == report["overload_lines"] + report["skipped_ticks"]
     assert max(s.load_n for s in samples) <= load_cell
     for s in samples:  # exact to the printed precision
         test_time = clock.test_time(clock.epoch + s.device_time)

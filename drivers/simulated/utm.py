@@ -224,9 +224,13 @@ def run_simulator(args: argparse.Namespace) -> dict[str, Any]:
             t, holds = clock.query(last, sampled)
             last = sampled
             for hold_at, hold_t in holds:  # the machine stopped since the last tick: say where
-                if hold_t <= model.end_s:
-                    # printed rounded up: the instant on the wire is one of the hold's
-                    send_sample(math.ceil((hold_at - clock.epoch) * 1e4) / 1e4, hold_t, sampled)
+                # printed rounded up: the instant on the wire is one of the hold's. A hold within
+                # the last 0.1 ms before this tick prints as the tick's own instant: the tick says
+                # it (two lines with one time would be a controller's clock going backwards).
+                hold_time = math.ceil((hold_at - clock.epoch) * 1e4) / 1e4
+                after_last = report["last_t"] is None or hold_time > report["last_t"]
+                if hold_t <= model.end_s and after_last and hold_time < device_time:
+                    send_sample(hold_time, hold_t, sampled)
             if t > model.end_s:
                 break
             if tick > 0 and args.garbage_rate > 0 and rng.random() < args.garbage_rate:
