@@ -93,3 +93,26 @@ def test_points_lost_at_a_reference_update_come_back_when_they_correlate_again()
     err = np.hypot(r.u - ut, r.v - vt)
     assert (r.status[under] == PointStatus.CONVERGED).all()
     assert err[under].max() < 0.03, err[under]
+
+
+def test_big_frames_find_their_keypoints_averaged_down_and_scaled_back():
+    """The same 30 degree rotation, keypoints found on the frame averaged down by 3: the guess
+    lands within a pixel or two of the truth in full-frame pixels (IC-GN takes it from there)."""
+    from dic_core.seeds import feature_scale
+
+    pts = grid_points(SHAPE, subset_size=31, step=15, border=0)
+    pts = pts[np.hypot(pts[:, 0] - CENTRE[0], pts[:, 1] - CENTRE[1]) < 70]
+    # the smallest whole factor that brings the frame under the limit
+    assert feature_scale((200, 240), max_pixels=6000) == 3  # 48000 / 9 = 5333 <= 6000 < 12000
+    assert feature_scale((200, 240), max_pixels=5333) == 4  # 5333.3 > 5333: 3 is not enough
+    assert feature_scale((3456, 5184)) == 3 and feature_scale((800, 1280)) == 1
+    big = S.make_speckle(3 * SHAPE[1], 3 * SHAPE[0], seed=7, mean_radius=4.5)
+    ref3 = S.render(big, (3 * SHAPE[0], 3 * SHAPE[1]), noise_sigma=1.0, rng=np.random.default_rng(1))
+    d3 = S.Rotation(30, centre=(1.5 * SHAPE[1], 1.5 * SHAPE[0]))
+    cur3 = S.render(big, (3 * SHAPE[0], 3 * SHAPE[1]), d3, noise_sigma=1.0, rng=np.random.default_rng(2))
+    pts3 = 3 * pts + 1
+    assert feature_scale(ref3.shape, max_pixels=ref3.size // 8) == 3
+    g = feature_guess(ref3, cur3, pts3, max_pixels=ref3.size // 8)
+    assert g.status == GuessStatus.OK
+    ut3, vt3 = d3.displacement(*pts3.T)
+    assert np.hypot(g.params[:, 0] - ut3, g.params[:, 3] - vt3).max() < 2.0
