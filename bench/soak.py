@@ -21,11 +21,10 @@ environment (e.g. ``MALLOC_ARENA_MAX=2`` to compare).
 
 Found so far (2-core machine shared with other work, load average ~14): with tracking, +471 MB/h
 over 6.4 min after warm-up (+20 MB per 1000 frames); ``--no-tracking``, flat (-39 MB/h over
-3.4 min, 404 -> 403 MB). The live view alone (``daemon.live_view.LiveView`` fed synthetic
-results, saving to /dev/null) grows by about the same per frame when each frame's JPEG is large
-(a speckle or noise image at quality 95, ~1 MB: +37 kB a frame, slowing down over 3000 frames)
-and stays flat with a small JPEG: the growth follows the image bytes given to the Rerun SDK, not
-the daemon's own buffers. Not fixed yet.
+3.4 min, 404 -> 403 MB). Bisected in the fifth session: without the live view the daemon is flat
+(524-527 MB over 7 min); the Python heap and the Arrow pool stay flat with it; the growth is the
+Rerun SDK's native memory and follows its batch size (bench/view_memory.py: 15-25 MB per 1000
+frames with its 2 MiB batches, 2.6 MB at 256 KiB). The daemon now batches at 256 KiB.
 """
 from __future__ import annotations
 
