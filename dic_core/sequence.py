@@ -24,6 +24,7 @@ References
 from __future__ import annotations
 
 import enum
+from typing import Any
 
 import numpy as np
 
@@ -81,7 +82,7 @@ class SequenceTracker:
         self.update_zncc = float(update_zncc)
         self.update_strain = float(update_strain)
         self.points = np.asarray(points, dtype=np.float64)
-        self._opts = tracker_options
+        self._opts: dict[str, Any] = dict(tracker_options)
         self.feature_fallback = float(feature_fallback)
         self.feature_method = feature_method
         self._ref_image = np.asarray(reference)
@@ -194,7 +195,7 @@ class SequenceTracker:
         params[:, 0], params[:, iv] = guess_u[:, 0], guess_u[:, 1]
         params[:, 1], params[:, 2] = guess_g[:, 0, 0], guess_g[:, 0, 1]
         params[:, iv + 1], params[:, iv + 2] = guess_g[:, 1, 0], guess_g[:, 1, 1]
-        opts = {**self._opts, "patch_mode": True}
+        opts: dict[str, Any] = {**self._opts, "patch_mode": True}
         r = SubsetTracker(self._first, X[lost], **opts).track(image, guess=params, reseed=False)
         back = r.status == PointStatus.CONVERGED
         self._U[lost[back]] = np.c_[r.u[back], r.v[back]]
@@ -218,7 +219,8 @@ class SequenceTracker:
         self._alive[idx] = True
         self._idx = idx
         pos = self.points[idx] + self._U[idx]
-        self._tracker = SubsetTracker(image, pos, **{**self._opts, "mask": None})
+        fresh: dict[str, Any] = {**self._opts, "mask": None}
+        self._tracker = SubsetTracker(image, pos, **fresh)
         self._ref_image = np.asarray(image)
         self._last = self._before = None
         self.reference_index = self.frames_seen
