@@ -8,7 +8,7 @@ import sys
 from daemon.diagnostics import configure_logging
 
 #: Sub-command modules under daemon.commands, in the order `--help` lists them.
-COMMANDS = ["demo", "run", "ctl", "replay", "export", "results", "report", "recover", "analyze",
+COMMANDS = ["demo", "run", "ctl", "replay", "export", "results", "report", "recover", "reanalyze", "analyze",
             "calibrate", "targets", "devices", "check", "import_utm"]
 
 

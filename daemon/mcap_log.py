@@ -83,14 +83,17 @@ class McapRecorder:
     """Writes one run to an MCAP file. Not thread-safe: one writer thread owns it."""
 
     def __init__(self, path: str | Path, *, chunk_size: int = 4 * 1024 * 1024,
-                 viewer_layout: bool = True) -> None:
+                 viewer_layout: bool = True, clock_offset_s: float | None = None) -> None:
         """``viewer_layout``: also write ``<stem>.rbl`` beside the file, the Rerun layout for
-        ``rerun run.mcap run.rbl`` (see :mod:`daemon.log_blueprint`)."""
+        ``rerun run.mcap run.rbl`` (see :mod:`daemon.log_blueprint`). ``clock_offset_s``: the
+        monotonic-to-Unix offset to use (a re-analysis keeps its source run's log times); by
+        default the one measured now."""
         self.path = Path(path)
         self._file = LogFile(self.path)  # unbuffered: tell() is what the file holds
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="strainwatch")
-        self.clock_offset_s = time.time() - time.monotonic()
+        self.clock_offset_s = (time.time() - time.monotonic() if clock_offset_s is None
+                               else float(clock_offset_s))
         self._writer.add_metadata("strainwatch.clock", {
             "monotonic_to_unix_offset_s": repr(self.clock_offset_s),
             "note": "log_time = (host CLOCK_MONOTONIC + offset) * 1e9"})

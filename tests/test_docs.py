@@ -165,6 +165,9 @@ def test_what_the_pages_print_is_what_they_say(ran):
     # "a test stopped early has E and Rp0.2 and says why the others are missing"
     assert re.search(r"^\s*E\s+\d+ ± \d+\s+MPa", out["results-and-report.md"], re.M)
     assert re.search(r"^\s*Rm\s+-\s+MPa\s+no maximum force", out["results-and-report.md"], re.M)
+    # "a new run folder ... every frame", with the grid the edited config asks for
+    assert re.search(r"frames: 50 in the log, 50 analysed", out["results-and-report.md"])
+    assert "re-analysed run -> run-finer" in out["results-and-report.md"]
     # the export was written in kN from the run's own load: back in N, it matches to the noise
     mismatch = float(re.search(r"load mismatch after alignment: ([\d.]+) N RMS",
                                out["first-test-utm-export.md"]).group(1))

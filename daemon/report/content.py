@@ -54,11 +54,22 @@ def header_fields(data: ReportData) -> list[tuple[str, str]]:
         ("Date of the test", _date(info.started)),
         ("Run", f"{info.path}" + (f" ({files})" if info.path.is_dir() else "")),
         ("Recorded with", f"strainwatch {info.software_version or '(version not recorded)'}"),
+        *_reanalysis_fields(info.reanalysis),
         ("Report by", f"strainwatch {report_version()}, "
                       f"{datetime.now().astimezone().strftime('%Y-%m-%d %H:%M')}"),
         ("Frames analysed", f"{data.record.results_total} ({len(data.record.curve)} with strain "
                             f"and load)"),
     ]
+
+
+def _reanalysis_fields(re_: dict[str, str] | None) -> list[tuple[str, str]]:
+    """The header rows of a re-analysed run: which run its frames came from, analysed how."""
+    if not re_:
+        return []
+    return [("Re-analysis of", re_.get("source", "(source not recorded)")),
+            ("Re-analysed", f"{_date(re_.get('analysed'))} with strainwatch "
+                            f"{re_.get('software_version', '(version not recorded)')}, settings: "
+                            f"{re_.get('settings', '(not recorded)')}")]
 
 
 def notes(data: ReportData) -> list[str]:

@@ -32,6 +32,7 @@ def results_document(data: ReportData) -> dict:
                        "description": sp.describe(), "source": data.specimen_source}
     doc["run"] = {"name": info.name, "path": str(info.path), "files": [str(f) for f in info.files],
                   "started": info.started, "recorded_with": info.software_version,
+                  "reanalysis": info.reanalysis,
                   "report_version": report_version(),
                   "frames_analysed": data.record.results_total,
                   "curve_points": len(data.record.curve),

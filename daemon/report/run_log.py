@@ -40,6 +40,9 @@ class RunInfo:
     devices: dict[str, dict | str]
     calibration: dict[str, str] | None
     simulation: dict | None
+    #: ``strainwatch.reanalysis`` of a run made by ``strainwatch reanalyze``: its source run,
+    #: where its settings came from, when and with what it was analysed (None: a live run)
+    reanalysis: dict[str, str] | None = None
 
     @property
     def name(self) -> str:
@@ -129,7 +132,8 @@ def read_info(path: str | Path) -> RunInfo:
                    started=run.get("started"), config_yaml=config_yaml, config=config,
                    config_problem=problem, devices=devices,
                    calibration=md.get("strainwatch.calibration"),
-                   simulation=_json_or_text(sim["rig"]) if sim and "rig" in sim else None)
+                   simulation=_json_or_text(sim["rig"]) if sim and "rig" in sim else None,
+                   reanalysis=md.get("strainwatch.reanalysis"))
 
 
 def _num(x) -> float:
