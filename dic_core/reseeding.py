@@ -128,6 +128,22 @@ def predict(idx: np.ndarray, good: np.ndarray, p: np.ndarray, points: np.ndarray
     return out
 
 
+def subset_outside(points: np.ndarray, p: np.ndarray, half: int, shape: tuple[int, ...]) -> np.ndarray:
+    """Whether each point's subset, displaced by the parameters ``p`` (its centre moved by
+    ``u, v`` and its corners by the gradients), reaches outside an image of ``shape``."""
+    npar = p.shape[1]
+    iv = _index_v(npar)
+    rows, cols = shape[:2]
+    corners = np.array([[-half, -half], [half, -half], [-half, half], [half, half]], float)
+    u = np.nan_to_num(p[:, 0:1]) + (np.nan_to_num(p[:, 1:2]) * corners[None, :, 0]
+                                    + np.nan_to_num(p[:, 2:3]) * corners[None, :, 1])
+    v = np.nan_to_num(p[:, iv:iv + 1]) + (np.nan_to_num(p[:, iv + 1:iv + 2]) * corners[None, :, 0]
+                                          + np.nan_to_num(p[:, iv + 2:iv + 3]) * corners[None, :, 1])
+    xs = points[:, 0:1] + corners[None, :, 0] + u
+    ys = points[:, 1:2] + corners[None, :, 1] + v
+    return (xs.min(1) < 0) | (ys.min(1) < 0) | (xs.max(1) > cols - 1) | (ys.max(1) > rows - 1)
+
+
 def zncc_search(ref32: np.ndarray, img32: np.ndarray, cx: np.ndarray, cy: np.ndarray, half: int,
                 radius: int, idx: np.ndarray, p: np.ndarray, npar: int,
                 min_zncc: float = 0.3) -> np.ndarray:

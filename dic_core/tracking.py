@@ -341,6 +341,13 @@ class SubsetTracker:
         guess = fr.p_before.copy()
         if good.any():
             guess[idx] = _rs.predict(idx, good, p, self.points, self.npar)
+            # Where the converged neighbours put the subset outside the image, it has left the
+            # image: it stays LOST. A search elsewhere would only find a false match, and
+            # IC-GN, free to shear it, can lift a false match's ZNCC from 0.6 to 0.97 (seen at
+            # the edges of a 12 px shift: 20-35 px wrong, reported converged).
+            idx = idx[~_rs.subset_outside(self.points[idx], guess[idx], self.half, fr.image.shape)]
+            if not idx.size:
+                return
         p[idx] = guess[idx]
         found = _rs.zncc_search(self._ref32, fr.image32(), self._cx, self._cy, self.half,
                                 self.search_radius, idx, p, self.npar)

@@ -100,6 +100,27 @@ def test_a_jump_is_re_seeded_by_propagation_and_search(ref, pts):
     assert rms(r.u[ok] - 9.6) < 0.006 and rms(r.v[ok] + 7.3) < 0.006
 
 
+@pytest.mark.parametrize("seed", [5, 6, 7])
+def test_a_subset_that_left_the_image_is_lost_not_a_false_match(seed):
+    """A cold pair shifted 12 px right, 7 px up: the subsets along the top and right edges
+    left the image. Searched for elsewhere, IC-GN (free to shear) lifted false matches from
+    ZNCC 0.6 to 0.97 and reported them converged 20-35 px wrong (5 of 9,204 points of a
+    1200 x 800 pair); they are LOST, and every converged point is right."""
+    shape, shift, half = (320, 400), (12.0, -7.0), 10
+    pat = S.make_speckle(shape[1], shape[0], seed=seed, mean_radius=2.5)
+    ref = render(shape=shape, pat=pat, seed=1)
+    cur = render(S.Translation(*shift), shape=shape, pat=pat, seed=2)
+    gy, gx = np.mgrid[14:shape[0] - 10:10, 14:shape[1] - 10:10]
+    pts = np.c_[gx.ravel(), gy.ravel()].astype(float)
+    r = SubsetTracker(ref, pts, subset_size=2 * half + 1).track(cur)
+    ok = r.status == PointStatus.CONVERGED
+    err = np.hypot(r.u - shift[0], r.v - shift[1])
+    assert err[ok].max() < 0.2
+    left = (pts[:, 0] + shift[0] + half > shape[1] - 1) | (pts[:, 1] + shift[1] - half < 0)
+    assert left.sum() > 30 and not ok[left].any()
+    assert ok[~left].mean() > 0.97
+
+
 def test_bad_frames_never_raise(ref, pts):
     tr = SubsetTracker(ref, pts, subset_size=31)
     black = tr.track(np.zeros(SHAPE, dtype=np.uint8))
