@@ -277,6 +277,40 @@ class Bench:
             report(f"ramp ({mode}): extensometer strain", f"{es:.5f} ({rel * 100:.3f} % off)",
                    "0.5 within 0.5 %", rel <= 0.005)
 
+    def star(self):
+        """Spatial resolution (issue 13 §2): a vertical sinusoid whose period falls from 300 px
+        to 10 px along x (the DIC Challenge 2.0 star's idea along one axis), subset 21."""
+        shape, subset = (121, 3000), 21
+        d = S.SweptSinusoid(amplitude=0.5, period_start=300.0, period_end=10.0,
+                            length=float(shape[1]))
+        print(f"Swept sinusoid v = 0.5 px sin(phase(x)), period 300 -> 10 px over {shape[1]} px "
+              f"(DIC Challenge 2.0 star, along one axis), subset {subset}:")
+        pat = self.pattern(shape[1], shape[0], seed=11)
+        ref, cur = self.img(pat, shape), self.img(pat, shape, d)
+        gx, gy = np.meshgrid(np.arange(12, shape[1] - 12, 2.0), np.arange(30.0, 91.0, 10.0))
+        pts = np.c_[gx.ravel(), gy.ravel()]
+        xs = gx[0]
+        truth = d.displacement(xs, 0 * xs)[1]
+        for label, shape_function in (("default", None), ("affine", "affine"),
+                                      ("quadratic", "quadratic")):
+            opts = {**self.opts, "subset_size": subset}
+            if shape_function is not None:
+                opts["shape_function"] = shape_function
+            r = SubsetTracker(ref, pts, **opts).track(cur)
+            v = np.where(r.status == PointStatus.CONVERGED, r.v, np.nan).reshape(gx.shape)
+            v = np.nanmean(v, axis=0)
+            ratio = _amplitude_ratio(xs, v, d)
+            p90, p50 = _period_at(xs, ratio, d, 0.9), _period_at(xs, ratio, d, 0.5)
+            curve = " ".join(f"{d.period(x):.0f}:{q:.2f}" for x, q in
+                             zip(xs[::150], ratio[::150]) if np.isfinite(q))
+            target90 = "<= 90 px" if label == "default" else "(information)"
+            target50 = "<= 46 px" if label == "default" else "(information)"
+            ok = label == "default"
+            report(f"star ({label}): period at 90 % amplitude", f"{p90:.1f} px", target90,
+                   p90 <= 90 if ok else None, f"RMS error {np.sqrt(np.nanmean((v - truth) ** 2)):.4f} px")
+            report(f"star ({label}): period at 50 % amplitude", f"{p50:.1f} px", target50,
+                   p50 <= 46 if ok else None, f"period:ratio {curve}")
+
     def real(self):
         from bench.real_data import run_real  # noqa: WPS433
 
@@ -284,10 +318,33 @@ class Bench:
                  prefilter=self.opts.get("prefilter_sigma", 0.5))
 
 
+def _amplitude_ratio(xs, v, d) -> np.ndarray:
+    """Measured over true amplitude along x: the in-phase least-squares fit of ``v`` to the
+    true sinusoid over one local period around each abscissa."""
+    phase = d.phase(xs)
+    out = np.full(len(xs), np.nan)
+    for i, x in enumerate(xs):
+        half = 0.5 * d.period(x)
+        w = (np.abs(xs - x) <= half) & np.isfinite(v)
+        if w.sum() < 4:
+            continue
+        A = np.c_[np.sin(phase[w]), np.cos(phase[w]), np.ones(w.sum())]
+        coef, *_ = np.linalg.lstsq(A, v[w], rcond=None)
+        out[i] = coef[0] / d.amplitude
+    return out
+
+
+def _period_at(xs, ratio, d, level: float) -> float:
+    """The longest period at which the amplitude ratio has fallen below ``level`` (scanning
+    from the long periods to the short ones); 0 when it never does."""
+    below = np.flatnonzero(np.isfinite(ratio) & (ratio < level))
+    return float(d.period(xs[below[0]])) if below.size else 0.0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="smaller images, one noise draw")
-    ap.add_argument("--cases", default="bias,translation,strain,rotation,necking,ramp,real")
+    ap.add_argument("--cases", default="bias,translation,strain,rotation,necking,ramp,star,real")
     ap.add_argument("--order", type=int, default=None,
                     help="spline order (3 or 5; default: the tracker's, 5, see the bias table)")
     ap.add_argument("--prefilter", type=float, default=None,
@@ -303,7 +360,7 @@ def main(argv=None):
           f"step {STEP}, noise {NOISE} grey levels, supersample {SUPERSAMPLE}")
     table = {"bias": b.interpolation_bias, "translation": b.translation,
              "strain": b.uniform_strain, "rotation": b.rotation, "necking": b.necking,
-             "ramp": b.ramp, "real": b.real}
+             "ramp": b.ramp, "star": b.star, "real": b.real}
     for name in args.cases.split(","):
         t0 = time.perf_counter()
         table[name.strip()]()

@@ -282,6 +282,42 @@ class Rotation:
 
 
 @dataclass(frozen=True)
+class SweptSinusoid:
+    """A vertical sinusoidal displacement whose period falls along x: the idea of the DIC
+    Challenge 2.0 "star" (Reu et al., Exp. Mech. 58, 2018), along one axis.
+
+    ``v = amplitude * sin(phase(X))``, ``u = 0``, with the local period
+    ``P(X) = period_start * (period_end / period_start) ** (X / length)`` (geometric: as many
+    periods per octave everywhere) and ``phase(X) = 2 pi * integral_0^X dx / P(x)``. Where an
+    engine's measured amplitude falls to 90 % and 50 % of the true one is its spatial
+    resolution for displacement.
+    """
+
+    amplitude: float = 0.5
+    period_start: float = 300.0
+    period_end: float = 10.0
+    length: float = 3000.0
+
+    def period(self, X):
+        """The local period at reference abscissa X, px."""
+        X = np.asarray(X, dtype=float)
+        return self.period_start * (self.period_end / self.period_start) ** (X / self.length)
+
+    def phase(self, X):
+        k = np.log(self.period_end / self.period_start) / self.length
+        X = np.asarray(X, dtype=float)
+        return 2 * np.pi * (1.0 - np.exp(-k * X)) / (k * self.period_start)
+
+    def displacement(self, X, Y):
+        X = np.asarray(X, dtype=float)
+        return np.zeros_like(X), self.amplitude * np.sin(self.phase(X))
+
+    def inverse(self, x, y):
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        return x, y - self.amplitude * np.sin(self.phase(x))
+
+
+@dataclass(frozen=True)
 class NeckingBand:
     """A necking band across x: axial engineering strain
     ``exx(X) = base_strain + (peak_strain - base_strain) * exp(-(X - xc)^2 / (2 width^2))``
