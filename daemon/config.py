@@ -222,11 +222,24 @@ class TrackingConfig(_Strict):
     #: correlates lower at the same accuracy: 0.8 keeps its subsets. Below the threshold a point
     #: is low_correlation for that frame and tried again at the next.
     min_zncc: float = Field(default=0.9, ge=0.3, lt=1.0)
-    #: auto: affine subsets, quadratic where the subset is not affine (dic_core.shape_choice).
-    #: The live default stays affine: with auto the extensometer's reference averaged over 8
-    #: frames at rest removes less of the reference's noise (tests/test_gauge_band.py: ratio
-    #: 0.60 against < 0.6) — the score test switches a few band subsets frame by frame.
-    shape_function: Literal["auto", "affine", "quadratic"] = "affine"
+    #: The subsets' shape function. Unset (the default): ``auto`` for the grid and the field
+    #: (affine subsets, quadratic where a subset is not affine, dic_core.shape_choice: the
+    #: accuracy of quadratic subsets across a necking band, the noise of affine ones elsewhere,
+    #: as `strainwatch analyze`), ``affine`` for the extensometer's gauge marks (with auto,
+    #: the reference averaged over 8 frames at rest removes less of the marks' noise,
+    #: tests/test_gauge_band.py: the score test switches a few band subsets frame by frame).
+    #: Set, it applies to all of them.
+    shape_function: Literal["auto", "affine", "quadratic"] | None = None
+
+    @property
+    def grid_shape_function(self) -> str:
+        """The grid's and the field's shape function."""
+        return self.shape_function or "auto"
+
+    @property
+    def extensometer_shape_function(self) -> str:
+        """The gauge marks' (and the transverse extensometer's) shape function."""
+        return self.shape_function or "affine"
     #: Frames of the specimen at rest averaged into the reference image (1: the first frame
     #: alone). The reference's own noise is in every later strain as a constant offset; the mean
     #: of 8 frames removes most of it (bench/extensometer.py --reference-frames). Collection

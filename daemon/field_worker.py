@@ -119,7 +119,7 @@ def field_settings(config: RunConfig) -> FieldSettings:
     region = f.roi if f.roi is not None else (grid.roi if grid is not None else None)
     return FieldSettings(subset_size=f.subset_size, step=f.step, strain_window=f.strain_window,
                          region=None if region is None else tuple(float(c) for c in region),
-                         shape_function=config.tracking.shape_function,
+                         shape_function=config.tracking.grid_shape_function,
                          search_radius=config.tracking.search_radius, interval_s=f.interval_s)
 
 

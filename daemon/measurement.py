@@ -81,12 +81,14 @@ def prepare_kernels(config: TrackingConfig) -> float:
     frames = [synthetic.render(pattern, shape, synthetic.Translation(dx, dy))
               for dx, dy in ((0.3, 0.2), (9.6, -7.3))]
     grid = np.array([[x, y] for x in range(70, 260, 30) for y in range(70, 180, 30)], float)
+    shapes = {config.extensometer_shape_function, config.grid_shape_function}
     for points in (grid[:2], grid):  # few points: splines on patches; many: on the whole frame
         for patches in (True, False):
-            tracker = SubsetTracker(reference, points, subset_size=31, patch_mode=patches,
-                                    shape_function=config.shape_function, search_radius=16)
-            for frame in frames:
-                tracker.track(frame)
+            for shape_function in sorted(shapes):
+                tracker = SubsetTracker(reference, points, subset_size=31, patch_mode=patches,
+                                        shape_function=shape_function, search_radius=16)
+                for frame in frames:
+                    tracker.track(frame)
     # and the dot model fit's kernel (the default centre method of dot targets)
     from dic_core.synthetic_targets import render_dots_image
 
@@ -233,14 +235,14 @@ class Measurement:
             self._layout = layout_of(cfg.extensometer)
             self._ext = SubsetTracker(reference, self._layout.points,
                                       subset_size=cfg.extensometer.subset_size,
-                                      shape_function=cfg.shape_function,
+                                      shape_function=cfg.extensometer_shape_function,
                                       search_radius=cfg.search_radius, min_zncc=cfg.min_zncc)
         if cfg.grid is not None:
             self._grid_points = grid_of(cfg.grid, reference)
             if len(self._grid_points):
                 self._grid = SubsetTracker(reference, self._grid_points,
                                            subset_size=cfg.grid.subset_size,
-                                           shape_function=cfg.shape_function,
+                                           shape_function=cfg.grid_shape_function,
                                            search_radius=cfg.search_radius, min_zncc=cfg.min_zncc)
         self._dots = DotTracker(cfg.dots, self.mapping) if cfg.dots is not None else None
         self._started = True
