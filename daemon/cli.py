@@ -12,18 +12,27 @@ COMMANDS = ["demo", "run", "ctl", "replay", "export", "results", "report", "reco
             "calibrate", "targets", "devices", "check", "import_utm"]
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: The module of each command whose name is not its module's: a command given on the command
+#: line imports its own module only (each pulls in what it needs: OpenCV's calibration, the
+#: report's plotting, the daemon's config models) — `strainwatch analyze` starts ~1 s sooner.
+MODULE_OF = {"status": "ctl", "import-utm": "import_utm"}
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every command, or of ``command``'s module alone when it names one."""
     parser = argparse.ArgumentParser(
         prog="strainwatch",
         description="Live non-contact strain measurement: camera + load cell -> Rerun + MCAP.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in COMMANDS:
+    module = MODULE_OF.get(command or "", command)
+    for name in [module] if module in COMMANDS else COMMANDS:
         importlib.import_module(f"daemon.commands.{name}").register(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(argv[0] if argv else None).parse_args(argv)
     try:
         configure_logging()
     except ValueError as err:
