@@ -317,10 +317,21 @@ class SubsetTracker:
         if good.any():
             _rs.propagate(fr.attempt, fr.good, good, usable, fr.p, fr.zncc, self._neighbours(),
                           self.points, self.npar)
-        # Points no wave reached (no seed converged, or an island of points) start from zero.
+        # Points no wave reached (an island of points, or a band whose neighbours all left the
+        # image) start from the nearest converged points' motion; from zero when none converged.
         rest = usable & ~fr.attempted
-        if rest.any():
+        now = fr.good()
+        if rest.any() and now.any():
+            idx = np.flatnonzero(rest)
+            fr.p[idx] = _rs.predict(idx, now, fr.p, self.points, self.npar)
+            # those the prediction puts outside the image have left it: LOST (started from zero,
+            # IC-GN found false matches there at ZNCC 0.90-0.98, 20-35 px wrong)
+            out = idx[_rs.subset_outside(self.points[idx], fr.p[idx], self.half, fr.image.shape)]
+            fr.status[out] = _k.ST_LOST
+            rest[out] = False
+        elif rest.any():
             fr.p[rest] = 0.0
+        if rest.any():
             fr.attempt(rest)
 
     def _reseed(self, fr: FrameRun, usable: np.ndarray) -> None:

@@ -100,13 +100,17 @@ def test_a_jump_is_re_seeded_by_propagation_and_search(ref, pts):
     assert rms(r.u[ok] - 9.6) < 0.006 and rms(r.v[ok] + 7.3) < 0.006
 
 
-@pytest.mark.parametrize("seed", [5, 6, 7])
-def test_a_subset_that_left_the_image_is_lost_not_a_false_match(seed):
-    """A cold pair shifted 12 px right, 7 px up: the subsets along the top and right edges
-    left the image. Searched for elsewhere, IC-GN (free to shear) lifted false matches from
-    ZNCC 0.6 to 0.97 and reported them converged 20-35 px wrong (5 of 9,204 points of a
-    1200 x 800 pair); they are LOST, and every converged point is right."""
-    shape, shift, half = (320, 400), (12.0, -7.0), 10
+@pytest.mark.parametrize("shape, shift, seed", [
+    ((320, 400), (12.0, -7.0), 5), ((320, 400), (12.0, -7.0), 6), ((320, 400), (12.0, -7.0), 7),
+    ((400, 600), (25.0, -17.0), 3), ((400, 600), (25.0, -17.0), 4)])
+def test_a_subset_that_left_the_image_is_lost_not_a_false_match(shape, shift, seed):
+    """A cold pair shifted right and up: the subsets along the top and right edges left the
+    image. Searched for elsewhere (one row out), or started from zero where no converged
+    neighbour reached them (a band of rows out), IC-GN (free to shear) lifted false matches
+    from ZNCC 0.6 to 0.97 and reported them converged 20-35 px wrong (5 of 9,204 points of a
+    1200 x 800 pair, 8 of 177,835 of an 18 Mpx one); they are LOST, and every converged point
+    is right."""
+    half = 10
     pat = S.make_speckle(shape[1], shape[0], seed=seed, mean_radius=2.5)
     ref = render(shape=shape, pat=pat, seed=1)
     cur = render(S.Translation(*shift), shape=shape, pat=pat, seed=2)
