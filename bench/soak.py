@@ -25,6 +25,16 @@ over 6.4 min after warm-up (+20 MB per 1000 frames); ``--no-tracking``, flat (-3
 (524-527 MB over 7 min); the Python heap and the Arrow pool stay flat with it; the growth is the
 Rerun SDK's native memory and follows its batch size (bench/view_memory.py: 15-25 MB per 1000
 frames with its 2 MiB batches, 2.6 MB at 256 KiB). The daemon now batches at 256 KiB.
+
+Sixth session, quiet machine, the daemon at 256 KiB batches: still +711 MB/h over 12 min (+19.9 MB
+per 1000 frames), so the batch size was not the daemon's growth. 7-minute soaks side by side
+(warm-up 1.5 min), each a change tried alone: as it is +693 MB/h; MIMALLOC_PURGE_DELAY=0 and
+MIMALLOC_ABANDONED_PAGE_PURGE=1 +584 (mimalloc, linked by the Rerun SDK, peaked at 5.8 MiB
+committed: not it); MALLOC_ARENA_MAX=2 +446; malloc_trim(0) every 30 s +521; the view flushing
+the SDK every second +434, and with the .rrd on a real file +678: all within the spread of the
+baseline (430-710 MB/h). memray --native over 5.5 min: what is left at the end is the trackers'
+reference data and the simulated camera's texture, so the growth is freed at exit (held by a live
+object, not leaked). Not found yet.
 """
 from __future__ import annotations
 
