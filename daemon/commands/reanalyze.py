@@ -78,6 +78,9 @@ def _one(run: str, config: str | None, out: str, progress_q=None, run_no: int = 
         report = reanalyze(source, settings_for(source, config), out, progress=progress)
     except ReanalysisError as err:
         return {"source": run, "output": out, "error": str(err)}
+    except OSError as err:  # the disk filled, a file vanished: said, the batch goes on
+        return {"source": run, "output": out,
+                "error": f"{err.strerror or err} ({err.filename or 'writing the new run'})"}
     return {**report.to_json(), "text": report.text()}
 
 
