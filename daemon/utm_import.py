@@ -449,6 +449,11 @@ def align_by_strain(export: UtmExport, run_t: np.ndarray, run_strain: np.ndarray
         # a perfect fit: strain and load both rise strictly over the overlap, which any offset
         # with enough overlap shares -- the shape says nothing of the offset
         plus_minus = max(plus_minus, offset - lo, hi - offset)
+    # Between two strain samples the load may do anything a rising curve allows: the offset is
+    # not pinned closer than half the widest gap between them (a busy machine analyses few
+    # frames: beside 6 CPU hogs, 14 strains with gaps up to 1.5 s put the offset 0.28 s off
+    # while the score's valley alone said +-0.07 s).
+    plus_minus = max(plus_minus, 0.5 * float(np.max(np.diff(run_t))))
     return Alignment(AlignMethod.STRAIN, offset, best,
                      float(min(te[-1] + offset, run_t[-1]) - max(te[0] + offset, run_t[0])),
                      plus_minus,
