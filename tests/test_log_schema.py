@@ -295,9 +295,14 @@ def test_rerun_opens_the_images_the_events_and_the_numbers(demo):
     # the overlay lies in the image's coordinate frame: one 2D space
     assert set(sum(cols["/camera/overlay"]["CoordinateFrame:frame"], [])) == \
         set(sum(cols["/camera/image"]["CoordinateFrame:frame"], []))
-    # in the order of the events' own instants (their Log timestamps)
+    # each event at its own instant (its Log timestamp) on Rerun's timestamp timeline. Two
+    # events logged out of order share a log time (a channel's log time never goes back), and
+    # Rerun may list those two either way round: its rows are compared in timestamp order
     by_instant = sorted(demo.messages["/log"], key=lambda m: m.publish_ns)
-    assert sum(cols["/log"]["TextLog:text"], []) == [m.value.message for m in by_instant]
+    log = cols["/log"]
+    rows = sorted(zip(log["timestamp"], log["TextLog:text"]), key=lambda r: r[0])
+    assert [text for _, texts in rows for text in texts] == [m.value.message for m in by_instant]
+    assert [t for t, _ in rows] == [m.publish_ns for m in by_instant]
     levels = dict(zip(sum(cols["/log"]["TextLog:text"], []), sum(cols["/log"]["TextLog:level"], [])))
     assert {levels[m.value.message] for m in demo.messages["/log"]
             if m.value.message.startswith(("start:", "armed:"))} == {"INFO"}
