@@ -276,10 +276,11 @@ class _LoggedRun:
         self.fs = np.asarray(fs, float)[order]
         self.xs = np.asarray(xs, float)[order]
         self.tares.sort()
+        self._tare_t = np.array([h for h, _ in self.tares], float)
 
     def tare_at(self, t: float) -> float:
         """The tare of the latest live result at or before ``t`` (0 before any)."""
-        k = int(np.searchsorted([h for h, _ in self.tares], t, "right"))
+        k = int(np.searchsorted(self._tare_t, t, "right"))
         return self.tares[k - 1][1] if k else 0.0
 
     def load_at(self, t: float) -> LoadAtFrame:
