@@ -74,6 +74,10 @@ class DeviceClock:
         self._refit_every = refit_every
         self._since = 0
         self.fit: tuple[float, float] | None = None
+        # What the current fit rests on: its slope is only as good as the span of host time
+        # it covers (a 2-ms latency difference across 0.3 s is a 0.7 % rate error).
+        self.fit_samples = 0
+        self.fit_span_s = 0.0
         self.resets = 0
 
     def add(self, device_time: float, host_time: float) -> None:
@@ -82,6 +86,7 @@ class DeviceClock:
             self._d.clear()
             self._h.clear()
             self.fit = None
+            self.fit_samples, self.fit_span_s = 0, 0.0
             self.resets += 1
         self._d.append(device_time)
         self._h.append(host_time)
@@ -91,6 +96,7 @@ class DeviceClock:
         if self.fit is None or self._since >= self._refit_every:
             try:
                 self.fit = lower_envelope_fit(np.fromiter(self._d, float), np.fromiter(self._h, float))
+                self.fit_samples, self.fit_span_s = len(self._d), self._h[-1] - self._h[0]
                 self._since = 0
             except ValueError:
                 pass

@@ -217,7 +217,11 @@ STATUS_SCHEMA = _object("strainwatch.Status", "The daemon's health, every two se
     "clock_fit": _object(None, "the load device's clock mapped onto the host's: host = a * "
                          "device + b (s); null until the device has sent two distinct times", {
                              "a": _num("s/s, clock rate ratio (1 + drift)"),
-                             "b": _num("s, host time at device time 0")}, nullable=True),
+                             "b": _num("s, host time at device time 0"),
+                             "samples": _int("load samples the fit was made from"),
+                             "span_s": _num("s of host time those samples cover (the rate "
+                                            "is only as good as this span)")},
+                         nullable=True),
     "queue_record": _int("items waiting for the recorder"),
     "queue_view": _int("items waiting for the viewer"),
     "disk_free_mb": _num("MB (1e6 bytes) free on the output folder's disk, null if unknown",

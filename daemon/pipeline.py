@@ -463,7 +463,9 @@ class Run:
             "dropped": s.dropped.snapshot(), "frame_rate_hz": frame_rate,
             "load_samples": s.load_samples, "load_rate_hz": load_rate,
             "load_n": self._last["load"], "tare_n": self.tare_n, "strain": self._last["strain"],
-            "clock_fit": None if fit is None else {"a": fit[0], "b": fit[1]},
+            "clock_fit": None if fit is None else {
+                "a": fit[0], "b": fit[1], "samples": self.device_clock.fit_samples,
+                "span_s": self.device_clock.fit_span_s},
             "queue_record": self._record_q.qsize(), "queue_view": self._view_q.qsize(),
             "disk_free_mb": disk_free_mb, "recording": self.recorder.recording,
             "segment": str(self.recorder.path) if self.recorder.recording else None,

@@ -77,9 +77,11 @@ def status_rows(st: dict[str, Any]) -> list[tuple[str, str]]:
     if "clock_fit" in st:
         fit = st["clock_fit"]
         a = fit.get("a") if isinstance(fit, dict) else None
+        span = fit.get("span_s") if isinstance(fit, dict) else None
+        over = f" over {span:.1f} s of samples" if _is_num(span) else ""
         rows.append(("load clock", "time of receipt (no device clock)" if not fit else
-                     f"the device's own, mapped onto the host's (rate {a:.6f})" if _is_num(a)
-                     else "the device's own"))
+                     f"the device's own, mapped onto the host's (rate {a:.6f}{over})"
+                     if _is_num(a) else "the device's own"))
     rows.append(("restarts", f"{_num(st, 'restarts', '{:d}')} device reconnection(s)"))
     rows.append(("dropped", _counts(st.get("dropped") or {}, _DROPPED)))
     rows.append(("last error", str(st.get("last_error") or "none")))

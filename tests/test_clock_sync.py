@@ -40,8 +40,13 @@ def test_online_clock_follows_a_window_and_restarts_when_the_device_resets():
             errors.append(min(m, h) - t)
     errors = np.array(errors[200:])
     assert np.abs(errors - 0.003).max() < 2e-3
+    # the fit says what it rests on: the window's samples and the host time they span
+    assert clock.fit_samples == 500
+    # refits every 10 samples from the 10th: the last at the 2000th, over samples 1501..2000
+    assert clock.fit_span_s == pytest.approx(received[1999] - received[1500], abs=1e-9)
     clock.add(0.0, received[-1] + 1.0)  # device clock jumped back: a reset
     assert clock.resets == 1 and clock.host_time(0.0) is None
+    assert clock.fit_samples == 0 and clock.fit_span_s == 0.0
     for k in range(1, 30):  # no fit until enough samples span enough time (0.29 s < 0.3 s)
         clock.add(k * 0.01, received[-1] + 1.0 + k * 0.01)
     assert clock.host_time(0.1) is None

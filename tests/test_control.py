@@ -47,8 +47,10 @@ def controlled_run(tmp_path_factory):
         finally:
             for s in idle:
                 s.close()
-        # the device-clock fit needs a few tenths of a second of samples after the stream starts
-        steps["status"] = wait_for(lambda: (st := _status(sock))["clock_fit"] and st, 30, "clock fit")
+        # the device-clock fit exists after a few tenths of a second of samples; its rate is
+        # good to a few 0.1 % once it spans seconds (a CI run caught it at 0.7 % over 0.3 s)
+        steps["status"] = wait_for(lambda: (st := _status(sock))["clock_fit"]
+                                   and st["clock_fit"]["span_s"] >= 3.0 and st, 60, "clock fit")
         assert send_command({"cmd": "mark", "text": "first crack heard"}, path=sock)["ok"]
         # over 1 % of the demo's 50 kN load cell, and straining: a tare now needs --force
         wait_for(lambda: (_status(sock)["load_n"] or 0) > 600, 120, "the machine to load")
@@ -128,9 +130,11 @@ def test_status_reports_rates_queues_and_disk(controlled_run):
     assert st["recording"] and st["frames_captured"] >= st["frames_analysed"] >= 3
     assert 25 < st["load_rate_hz"] < 75  # the simulated UTM streams at 50 Hz
     assert st["disk_free_mb"] > 0 and st["queue_record"] >= 0
-    # device time is the controller's own clock (wall seconds); a second of samples pins the
-    # slope to a few 0.1 %
-    assert st["clock_fit"]["a"] == pytest.approx(1.0, rel=3e-3)
+    # device time is the controller's own clock (wall seconds); three seconds of samples at
+    # 50 Hz pin the slope to a few 0.1 %
+    fit = st["clock_fit"]
+    assert fit["span_s"] >= 3.0 and fit["samples"] >= 50
+    assert fit["a"] == pytest.approx(1.0, rel=3e-3)
 
 
 def test_stop_and_start_make_a_new_segment_and_replay_takes_the_folder(controlled_run, tmp_path):

@@ -18,7 +18,7 @@ STATUS = {"host_time": 5.0, "uptime_s": 83.25, "frames_captured": 206, "frames_r
           "frames_analysed": 72, "frames_skipped_by_analysis": 132,
           "dropped": {"view_images_late": 17, "view": 0}, "frame_rate_hz": 10.0,
           "load_samples": 3222, "load_rate_hz": 50.0, "load_n": 3643.04, "tare_n": 12.5,
-          "strain": 0.0030179, "clock_fit": {"a": 1.0000123, "b": 3.0}, "queue_record": 4,
+          "strain": 0.0030179, "clock_fit": {"a": 1.0000123, "b": 3.0, "samples": 1500, "span_s": 29.98}, "queue_record": 4,
           "queue_view": 3, "disk_free_mb": 123456.0, "recording": True,
           "segment": "/data/run-7/run-0001.mcap", "restarts": 2, "last_error": "load: port gone"}
 
@@ -33,6 +33,8 @@ def test_status_in_words_with_units():
     assert rows["load"] == "3630.5 N (tare 12.5 N), 3222 samples (50.0 /s)"  # net of the tare
     assert rows["strain"] == "0.3018 %"
     assert rows["queues"] == "record 4, view 3 items waiting"
+    assert rows["load clock"] == ("the device's own, mapped onto the host's "
+                                  "(rate 1.000012 over 30.0 s of samples)")
     assert rows["restarts"] == "2 device reconnection(s)"
     assert rows["dropped"] == "17 frames shown without their image (late)"  # zero counts left out
     assert rows["last error"] == "load: port gone"
