@@ -1,6 +1,6 @@
 """Full-field updates per second beside an extensometer measured at every frame.
 
-    python bench/field.py [--seconds 20] [--fps 10] [--step 11]
+    python bench/field.py [--seconds 20] [--fps 10] [--subset 21 --step 11 | --auto]
 
 1280 x 800 synthetic speckle frames stretched a little more at every frame (0.02 % per frame,
 Poisson 0.3); the real field worker (its own process at nice +10, as in the daemon) is offered
@@ -15,10 +15,19 @@ that load only. Measured on 2026-12-17 (2 shared cores, load average 17 -> 12, `
 all 100 frames but at 123 ms median per frame against 100 ms between frames (MISSED). At the
 daemon's nice +10 under a load of 22 the field process got ~3 % of a core and gave no update in
 2.5 minutes.
+
+Measured on 2026-12-25, quiet (load average 0.3 -> 0.9), the daemon's field settings (shape
+function auto, nice +10): at 10 frames/s, 8,165 points (subset 21, step 11), 9.74 updates/s
+(0.081 s median per update), the extensometer at all 200 frames, 10.9 ms median, 0 late: met;
+``--auto`` (subset 19, step 10 chosen from the pattern), 9,625 points, 9.99 updates/s. At
+30 frames/s: 5.71 updates/s (0.176 s per update: five frames' motion between updates), and the
+extensometer measured every frame but 4 of 300 late (85.9 ms max). In the whole demo daemon,
+whose simulated camera renders on the same cores, 5,123 points updated about 1.5 times a second.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import threading
 import time
@@ -26,10 +35,10 @@ import time
 import cv2
 import numpy as np
 
-from daemon.field_worker import FieldSettings, FieldWorker
+from daemon.config import parse_config
+from daemon.field_worker import FieldWorker, field_settings
 from dic_core import synthetic
 from dic_core.extensometer import gauge_band_points
-from dic_core.field import field_points
 from dic_core.tracking import PointStatus, SubsetTracker
 from drivers.base import Frame
 
@@ -65,7 +74,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--fps", type=float, default=10.0)
+    ap.add_argument("--subset", type=int, default=21, help="field subset, px (the target's: 21)")
     ap.add_argument("--step", type=int, default=11, help="field grid step, px")
+    ap.add_argument("--auto", action="store_true",
+                    help="subset and step as the daemon chooses them by default (from the pattern)")
     ap.add_argument("--nice", type=int, default=10,
                     help="the field process' niceness (the daemon's: 10; 0 on a shared machine "
                          "where other users' work would starve it)")
@@ -74,14 +86,17 @@ def main() -> None:
     n = int(args.seconds * args.fps)
     print(f"rendering {n} frames of {SHAPE[1]} x {SHAPE[0]} ...", flush=True)
     reference, stretched = frames(n)
-    n_points = len(field_points(reference, subset_size=21, step=args.step))
-    settings = FieldSettings(subset_size=21, step=args.step, strain_window=7, region=None,
-                             shape_function="affine", search_radius=40, nice=args.nice)
+    # the daemon's field settings (shape function, search radius, ...) but for the grid
+    defaults = field_settings(parse_config({"camera": {"url": "sim://tensile"}}))
+    settings = dataclasses.replace(defaults, subset_size=None if args.auto else args.subset,
+                                   step=None if args.auto else args.step, nice=args.nice)
     updates: list[tuple[float, float, float]] = []  # (wall time, compute s, converged fraction)
+    grid: dict[str, int] = {}
     first = threading.Event()
 
     def deliver(u):
         updates.append((time.monotonic(), u.compute_s, float(u.result.converged.mean())))
+        grid.update(points=len(u.result.points), subset=u.subset_size, step=u.step)
         first.set()
 
     events: list[str] = []
@@ -114,8 +129,11 @@ def main() -> None:
     load_after = os.getloadavg()
     rate = len(updates) / wall
     compute = np.array([u[1] for u in updates]) if updates else np.array([np.nan])
-    print(f"\nfull field, {n_points} points (subset 21, step {args.step}, strain window 7), "
-          f"{SHAPE[1]} x {SHAPE[0]}, {len(stretched)} frames at {args.fps:g} fps over {wall:.1f} s")
+    n_points = grid["points"]
+    print(f"\nfull field, {n_points} points (subset {grid['subset']}, step {grid['step']}"
+          f"{', chosen from the pattern' if args.auto else ''}; strain window 7; shape function "
+          f"{settings.shape_function}), {SHAPE[1]} x {SHAPE[0]}, {len(stretched)} frames at "
+          f"{args.fps:g} fps over {wall:.1f} s")
     print(f"  points per update        {n_points:8d}      target >= {TARGET_POINTS}   "
           f"{verdict(n_points >= TARGET_POINTS)}")
     print(f"  field updates per second {rate:8.2f}      target >= {TARGET_UPDATES_PER_S:g}      "
@@ -136,7 +154,7 @@ def main() -> None:
         need = 1.0 / TARGET_UPDATES_PER_S
         print(f"  limit: one update takes {np.median(compute):.2f} s of the field process' share "
               f"of the CPU (nice {args.nice:+d}, beside the extensometer and the other users); the target "
-              f"needs {need:.2f} s: IC-GN over {n_points} subsets of 21 px and the frame's "
+              f"needs {need:.2f} s: IC-GN over {n_points} subsets of {grid['subset']} px and the frame's "
               "B-spline, each update")
     for e in events[:10]:
         print(f"  note: {e}")

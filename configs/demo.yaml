@@ -68,10 +68,11 @@ display:
   jpeg_quality: 75
   grid_arrow_scale: 1.0
 
-# The full-field strain map over the specimen (here the grid's roi: the parallel section), a
-# subset of 21 px every 8 px (~1,200 points), updated whenever the field worker is free. Off by
-# default: on two cores it updates about once every 1-3 s and slows the extensometer.
+# The full-field strain map over the whole specimen (the frame's patterned subsets; `roi` narrows
+# it), subset and step chosen from the pattern (`auto`: 0.02 px displacement noise, at most
+# 10,000 points; here subset 19, step 7, ~5,200 points), updated whenever the field worker is
+# free, at a lower priority than the extensometer.
 field:
-  enabled: false
+  enabled: true
   component: exx        # exx, eyy, exy, e1, e2 or von_mises; a SIGHUP changes it live
   range_percent: auto   # the colour scale: auto, or [low, high] in %

@@ -300,16 +300,24 @@ class FieldConfig(_Strict):
     """The full-field strain map: a dense grid of subsets over the specimen, updated beside the
     extensometer whenever the field worker is free (it never holds the extensometer up).
 
-    Off unless asked for: on a 2-core PC one update of ~8,000 points takes 2-3 s and the
-    extensometer's frame time grew from under 100 ms to 123 ms beside it (bench/field.py)."""
+    On by default. Subset and step are chosen from the reference image's pattern unless given
+    (``auto``): the subset for ``target_noise_px`` of displacement noise, the step for at most
+    ``max_points`` points (dic_core.field_grid). On a quiet 2-core PC, 8,165 points on 1280 x
+    800 frames updated 6.6 times a second beside an extensometer at 10 frames/s (bench/field.py);
+    on a busy one the field, at a lower priority, updates less often, the extensometer not."""
 
-    enabled: bool = False
+    enabled: bool = True
     #: the specimen region [x_min, y_min, x_max, y_max], reference-image px; default: the
-    #: tracking grid's roi, else the whole frame
+    #: whole frame, where its subsets hold a pattern (the specimen, not the background)
     roi: tuple[float, float, float, float] | None = None
-    subset_size: int = Field(default=21, ge=11, le=301)
-    #: grid spacing, px: 8 keeps the demo's ~2,400 points live on 2 cores
-    step: int = Field(default=8, ge=2, le=200)
+    #: px, or auto: the smallest subset whose predicted displacement noise is within
+    #: target_noise_px and that spans two speckles
+    subset_size: int | Literal["auto"] = "auto"
+    #: grid spacing, px, or auto: the smallest (at least a third of the subset) that keeps the
+    #: grid within max_points
+    step: int | Literal["auto"] = "auto"
+    target_noise_px: float = Field(default=0.02, gt=0, le=1.0)
+    max_points: int = Field(default=10_000, ge=10, le=1_000_000)
     #: odd number of grid points on a side of each strain fit; virtual strain gauge
     #: (strain_window - 1) * step + subset_size px
     strain_window: int = Field(default=7, ge=3, le=31)
@@ -321,6 +329,14 @@ class FieldConfig(_Strict):
     interval_s: float = Field(default=0.0, ge=0, le=3600)
     #: opacity of the strain map over the image (0 transparent .. 1 opaque)
     opacity: float = Field(default=0.55, ge=0.05, le=1.0)
+
+    @field_validator("subset_size", "step")
+    @classmethod
+    def _sizes(cls, v, info):
+        lo, hi = {"subset_size": (11, 301), "step": (2, 200)}[info.field_name]
+        if v != "auto" and not lo <= v <= hi:
+            raise ValueError(f"{v} px is outside {lo}..{hi} px; give a size in that range, or auto")
+        return v
 
     @field_validator("strain_window")
     @classmethod

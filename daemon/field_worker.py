@@ -33,7 +33,8 @@ from daemon.config import FieldConfig, RunConfig
 from daemon.events import EventKind
 from daemon.field_messages import FieldUpdate
 from daemon.workers import EndOfRun, LatestSlot
-from dic_core.field import FieldResult, field_points, field_strain
+from dic_core.field import FieldResult, field_strain
+from dic_core.field_grid import FieldGrid, choose_field_grid
 from dic_core.tracking import SubsetTracker
 from drivers.base import Frame
 
@@ -67,10 +68,14 @@ class FieldEnd:
 
 @dataclass(frozen=True)
 class FieldComputed:
-    """An update, and the seconds the field process took for it."""
+    """An update, the seconds the field process took for it, and the grid it was measured on
+    (chosen from the reference's pattern unless configured)."""
 
     result: FieldResult
     compute_s: float
+    subset_size: int
+    step: int
+    grid_chosen: str
 
 
 @dataclass(frozen=True)
@@ -102,25 +107,30 @@ class _Offer:
 class FieldSettings:
     """What the field process needs (picklable: it crosses to the child)."""
 
-    subset_size: int
-    step: int
+    #: None: chosen from the reference's pattern (:func:`dic_core.field_grid.choose_field_grid`)
+    subset_size: int | None
+    step: int | None
     strain_window: int
     region: tuple[float, float, float, float] | None
     shape_function: str
     search_radius: int
     interval_s: float = 0.0
     nice: int = 10
+    target_noise_px: float = 0.02
+    max_points: int = 10_000
 
 
 def field_settings(config: RunConfig) -> FieldSettings:
-    """The field's settings from a run's config: its roi, else the tracking grid's, else the frame."""
+    """The field's settings from a run's config: its roi, else the patterned part of the frame
+    (the specimen)."""
     f: FieldConfig = config.field
-    grid = config.tracking.grid
-    region = f.roi if f.roi is not None else (grid.roi if grid is not None else None)
-    return FieldSettings(subset_size=f.subset_size, step=f.step, strain_window=f.strain_window,
-                         region=None if region is None else tuple(float(c) for c in region),
+    return FieldSettings(subset_size=None if f.subset_size == "auto" else f.subset_size,
+                         step=None if f.step == "auto" else f.step,
+                         strain_window=f.strain_window,
+                         region=None if f.roi is None else tuple(float(c) for c in f.roi),
                          shape_function=config.tracking.grid_shape_function,
-                         search_radius=config.tracking.search_radius, interval_s=f.interval_s)
+                         search_radius=config.tracking.search_radius, interval_s=f.interval_s,
+                         target_noise_px=f.target_noise_px, max_points=f.max_points)
 
 
 class FieldEngine:
@@ -130,6 +140,8 @@ class FieldEngine:
     def __init__(self, settings: FieldSettings) -> None:
         self.settings = settings
         self._tracker: SubsetTracker | None = None
+        #: the grid of the current reference (None before the first image)
+        self.grid: FieldGrid | None = None
 
     @property
     def n_points(self) -> int:
@@ -143,16 +155,20 @@ class FieldEngine:
         """Register ``image`` (the first: the reference) and compute the strains."""
         s = self.settings
         if self._tracker is None:
-            points = field_points(image, subset_size=s.subset_size, step=s.step, region=s.region)
-            if len(points) < 2:
+            grid = choose_field_grid(image, region=s.region, subset_size=s.subset_size,
+                                     step=s.step, target_noise=s.target_noise_px,
+                                     max_points=s.max_points)
+            if len(grid.points) < 2:
                 raise FieldUnavailable(f"the specimen region {s.region or 'the whole frame'} holds "
-                                 f"{len(points)} patterned subset(s) of {s.subset_size} px: "
-                                 "check field.roi, or lower field.step")
-            self._tracker = SubsetTracker(image, points, subset_size=s.subset_size,
+                                 f"{len(grid.points)} patterned subset(s) of {grid.subset_size} "
+                                 "px: check field.roi, or lower field.step")
+            self._tracker = SubsetTracker(image, grid.points, subset_size=grid.subset_size,
                                           shape_function=s.shape_function,
                                           search_radius=s.search_radius, patch_mode=False)
+            self.grid = grid
+        assert self.grid is not None
         track = self._tracker.track(image)
-        return field_strain(track, step=s.step, subset_size=s.subset_size,
+        return field_strain(track, step=self.grid.step, subset_size=self.grid.subset_size,
                             strain_window=s.strain_window)
 
 
@@ -180,7 +196,11 @@ def _serve(conn, settings: FieldSettings) -> None:
         t0 = time.perf_counter()
         reply: FieldReply
         try:
-            reply = FieldComputed(engine.update(msg.image), time.perf_counter() - t0)
+            result = engine.update(msg.image)
+            grid = engine.grid
+            assert grid is not None
+            reply = FieldComputed(result, time.perf_counter() - t0, grid.subset_size, grid.step,
+                                  grid.chosen)
         except FieldUnavailable as err:
             reply = FieldNotPossible(str(err))
         except Exception as err:  # noqa: BLE001 — reported to the daemon, which decides
@@ -293,14 +313,14 @@ class FieldWorker:
             if reference is None:
                 reference = frame.index
                 self._event(EventKind.REFERENCE, f"full field: {len(result.points)} points, subset "
-                            f"{self.settings.subset_size} px, step {self.settings.step} px, "
-                            f"reference frame {frame.index}")
+                            f"{reply.subset_size} px, step {reply.step} px, reference frame "
+                            f"{frame.index} ({reply.grid_chosen})")
             self.updates += 1
             self.last_compute_s = compute_s
             self._deliver(FieldUpdate(frame=frame.index, host_time=frame.host_time,
                                       test_time=test_time, reference_frame=reference,
-                                      subset_size=self.settings.subset_size,
-                                      step=self.settings.step, result=result,
+                                      subset_size=reply.subset_size,
+                                      step=reply.step, result=result,
                                       compute_s=compute_s))
 
     def _give_up(self, why: str) -> None:

@@ -86,7 +86,7 @@ def strain_component(which: FieldComponent | str, exx, eyy, exy) -> np.ndarray:
 
 def field_points(reference: np.ndarray, *, subset_size: int = 21, step: int = 10,
                  region: tuple[float, float, float, float] | None = None,
-                 min_contrast: float = MIN_SUBSET_CONTRAST) -> np.ndarray:
+                 min_contrast: float = MIN_SUBSET_CONTRAST, border: int = 2) -> np.ndarray:
     """Points of a regular grid over the specimen whose subsets hold a pattern.
 
     Parameters
@@ -102,6 +102,11 @@ def field_points(reference: np.ndarray, *, subset_size: int = 21, step: int = 10
     min_contrast : float
         Subsets whose grey levels vary less than this (standard deviation) hold no pattern and
         are left out (background, a blank grip).
+    border : int
+        Least margin between every subset and the image's edge, px: a subset that touches the
+        edge is lost at the first sub-pixel step outwards (19 of 672 points, on the reference
+        image itself, with none). Such points are left out of the grid's lattice, which stays
+        that of :func:`~dic_core.roi.grid_points` for the same region, subset and step.
 
     Returns
     -------
@@ -111,8 +116,14 @@ def field_points(reference: np.ndarray, *, subset_size: int = 21, step: int = 10
     if img.ndim != 2:
         raise ValueError(f"reference must be a 2-D grey image, got shape {img.shape}")
     roi = None if region is None else RegionOfInterest(include=(Rectangle(*region),))
-    return grid_points(img.shape, subset_size=subset_size, step=step, roi=roi, image=img,
-                       min_contrast=min_contrast)
+    points = grid_points(img.shape, subset_size=subset_size, step=step, roi=roi, image=img,
+                         min_contrast=min_contrast)
+    # left out, not laid anew with a border: the lattice stays that of the grid and `analyze`
+    half = subset_size // 2
+    rows, cols = img.shape
+    keep = ((points[:, 0] - half >= border) & (points[:, 1] - half >= border)
+            & (points[:, 0] + half <= cols - 1 - border) & (points[:, 1] + half <= rows - 1 - border))
+    return points[keep]
 
 
 def field_strain(track: TrackResult, *, step: float, subset_size: int, strain_window: int = 7,

@@ -151,10 +151,11 @@ def pattern_quality(image: np.ndarray, *, noise_sigma: float | None = None,
     pred_list = []
     for s in sizes:
         _, ex, ey = subset_gradient_energy(img, subset_size=int(s))
-        e = np.minimum(ex, ey)
+        # a blank subset's box sums can come out a rounding error below zero
+        e = np.maximum(np.minimum(ex, ey), 0.0)
         with np.errstate(divide="ignore"):
             noise = np.sqrt(2.0) * sigma / np.sqrt(e)
-        pred_list.append(float(np.percentile(noise, 90)))
+        pred_list.append(float(np.percentile(noise, 90, method="higher")))  # no lerp of inf
     pred = np.array(pred_list)
     meets = np.flatnonzero(pred <= target_noise)
     return PatternQuality(speckle_size=speckle_size(img), mean_intensity_gradient=mig,

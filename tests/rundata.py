@@ -24,7 +24,8 @@ def strainwatch(*args: str, timeout: float = 300, **kw) -> subprocess.CompletedP
 
 def demo_config(tmp_path: Path, *, camera: str | None = None, speed: float | None = None,
                 grid: bool = True, pacing: str = "lock-step", **sections) -> Path:
-    """A copy of configs/demo.yaml with some settings changed. The simulated test runs in
+    """A copy of configs/demo.yaml with some settings changed (the full field off unless
+    ``field={"enabled": True, ...}``). The simulated test runs in
     lock-step with the pipeline unless ``pacing="wall"``: every frame analysed, whatever the
     machine's load, and ``speed`` / fps test seconds between frames."""
     cfg = yaml.safe_load(bundled_config_path("demo").read_text())
@@ -35,6 +36,8 @@ def demo_config(tmp_path: Path, *, camera: str | None = None, speed: float | Non
     cfg["simulation"]["pacing"] = pacing
     if not grid:
         cfg["tracking"].pop("grid")
+    # the full field is a process of its own: only the tests that ask for it pay for it
+    cfg["field"]["enabled"] = False
     for k, v in sections.items():
         cfg.setdefault(k, {}).update(v)
     path = tmp_path / "config.yaml"

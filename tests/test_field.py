@@ -139,7 +139,7 @@ def _config(**field):
 
 def test_field_config_defaults_and_strictness():
     cfg = parse_config(_config())
-    assert not cfg.field.enabled and cfg.field.subset_size == 21 and cfg.field.component == "exx"
+    assert cfg.field.enabled and cfg.field.subset_size == "auto" and cfg.field.component == "exx"
     assert parse_config(_config(range_percent=[0, 2])).field.range_percent == (0, 2)
     for bad, words in (({"subset": 21}, "unknown key"), ({"strain_window": 8}, "odd"),
                        ({"range_percent": [2, 1]}, "high > low"),

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
-from rundata import demo_config, rrd_columns, strainwatch
+from rundata import RunLog, demo_config, rrd_columns, strainwatch
 
 from daemon.field_messages import read_field_message
 from daemon.mcap_log import FIELD_TOPIC, read_messages
@@ -45,9 +45,22 @@ def test_field_messages_decode_with_the_schema_in_the_file(field_run):
     assert said == [len(decoded)], events  # the run's own count agrees with the log
     frames = [m.frame for m in decoded]
     assert frames == sorted(set(frames))
+    # the grid chosen from the pattern, as the reference event says
+    chosen = next(re.match(r"full field: (\d+) points, subset (\d+) px, step (\d+) px", e["text"])
+                  for e in events if e["kind"] == "reference")
+    n_points, subset, step = (int(g) for g in chosen.groups())
+    model = RunLog(field_run).model
     for msg in decoded:
         n = len(msg.x)
-        assert n > 500  # a dense grid over the gauge section, not the coarse one
+        assert n == n_points > 3000  # a dense grid over the whole specimen, not the coarse one
+        assert msg.subset_size_px == subset and msg.step_px == step
+        # over the specimen only: every subset reaches it, none lies in the background
+        x, y, h = np.asarray(msg.x), np.asarray(msg.y), subset // 2
+        touches = np.zeros(n, dtype=bool)
+        for dx in (-h, 0, h):
+            for dy in (-h, 0, h):
+                touches |= model.specimen_mask(x + dx, y + dy)
+        assert touches.all() and model.specimen_mask(x, y).mean() > 0.85
         arrays = {k: np.asarray(getattr(msg, k)) for k in
                   ("x", "y", "u", "v", "exx", "eyy", "exy", "zncc", "status")}
         assert {len(a) for a in arrays.values()} == {n}
@@ -57,7 +70,6 @@ def test_field_messages_decode_with_the_schema_in_the_file(field_run):
             assert np.isfinite(arrays[k][ok]).all(), k
         # strain is finite wherever the strain window held enough converged points
         assert np.isfinite(arrays["exx"][ok]).mean() > 0.95
-        assert msg.subset_size_px == 21 and msg.step_px == 8
     # our own reader gives the same numbers as the schema's decoder
     last = read_field_message(decoded[-1].SerializeToString())
     np.testing.assert_allclose(last.exx, np.asarray(decoded[-1].exx), equal_nan=True)
