@@ -35,6 +35,16 @@ the SDK every second +434, and with the .rrd on a real file +678: all within the
 baseline (430-710 MB/h). memray --native over 5.5 min: what is left at the end is the trackers'
 reference data and the simulated camera's texture, so the growth is freed at exit (held by a live
 object, not leaked). Not found yet.
+
+Seventh session: found. memray's high-water mark holds 1.07 GB as one mimalloc arena (the Rerun
+SDK allocates with mimalloc: memray sees its arenas, not what is in them) and an 84 MB buffer of
+the .rrd encoder's thread. The SDK's file sink keeps the footer's chunk index in memory until the
+file is closed: ~300 bytes a chunk, growing with every chunk logged, /dev/null or not (100,000
+chunks of a scalar: +31 MB with the footer, +0.0 MB with ``write_footer=False``). The daemon now
+writes its .rrd without a footer and adds it when the run ends (daemon/rrd_footer.py). 7 minutes, quiet machine, the
+field on (the new default): +115 MB/h after warm-up (+3.3 MB per 1000 frames; 573 -> 588 MB),
+against +430..+710 MB/h before: six times less, still not the 10 MB/h target. What is left is not
+found yet.
 """
 from __future__ import annotations
 

@@ -37,7 +37,7 @@ def _rss_mb() -> float:
     return float("nan")
 
 
-def feed(frames: int, flush_bytes: int | None, rrd: str) -> dict:
+def feed(frames: int, flush_bytes: int | None, rrd: str, footer: bool) -> dict:
     """One configuration, in this process: RSS every 1000 frames, CPU seconds."""
     sys.path.insert(0, str(ROOT))
     import cv2
@@ -48,7 +48,7 @@ def feed(frames: int, flush_bytes: int | None, rrd: str) -> dict:
 
     config = None if flush_bytes is None else rr.ChunkBatcherConfig(flush_num_bytes=flush_bytes)
     rec = rr.RecordingStream("strainwatch-view-memory", batcher_config=config)
-    rec.save(rrd)
+    rec.save(rrd, write_footer=footer)  # the daemon writes none (daemon.runner.open_recording)
     view = LiveView(rec)
     rng = np.random.default_rng(0)
     base = cv2.GaussianBlur(rng.integers(0, 255, (800, 1280)).astype(np.uint8), (0, 0), 1.0)
@@ -86,15 +86,18 @@ def main() -> int:
                     help="batch size(s) to try, KiB; 0: the SDK's default (default: 0, 256, 64)")
     ap.add_argument("--warmup", type=int, default=3000, help="frames left out of the slope")
     ap.add_argument("--rrd", default="/dev/null", help="where the recording goes")
+    ap.add_argument("--footer", action="store_true",
+                    help="write the .rrd footer (the SDK's default; the daemon writes none)")
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child is not None:
-        print(json.dumps(feed(args.frames, args.child or None, args.rrd)))
+        print(json.dumps(feed(args.frames, args.child or None, args.rrd, args.footer)))
         return 0
     met_any = False
     for kib in args.flush_kib or [0, 256, 64]:
         out = subprocess.run([sys.executable, __file__, "--frames", str(args.frames), "--rrd",
-                              args.rrd, "--child", str(kib * 1024)], capture_output=True,
+                              args.rrd, "--child", str(kib * 1024)]
+                             + (["--footer"] if args.footer else []), capture_output=True,
                              text=True, check=True)
         r = json.loads(out.stdout.strip().splitlines()[-1])
         rss = np.array(r["rss_mb"])

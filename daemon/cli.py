@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from daemon.diagnostics import configure_logging
@@ -32,6 +33,10 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    # The live .rrd is written without its footer (daemon/rrd_footer.py: it made memory grow);
+    # Rerun's SDK would warn of it at every run. Set before rerun is imported; a filter of the
+    # user's stands.
+    os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd::file_sink=error")
     args = build_parser(argv[0] if argv else None).parse_args(argv)
     try:
         configure_logging()

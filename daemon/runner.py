@@ -27,9 +27,10 @@ from daemon.control import ControlError, ControlServer, default_socket_path, fal
 from daemon.events import EventKind
 from daemon.kernel_cache import preparing_text
 from daemon.live_view import blueprint
-from daemon.measurement import prepare_kernels
 from daemon.mcap_log import run_files
+from daemon.measurement import prepare_kernels
 from daemon.pipeline import Run, RunSummary, summary_text
+from daemon.rrd_footer import add_footer
 from daemon.run_lock import run_folder_locked
 from drivers.base import DeviceError
 from drivers.registry import camera_model_overrides, open_camera, open_load_source
@@ -110,11 +111,10 @@ def serve_web_viewer(*, grpc_port: int | None = None, web_port: int | None = Non
     return ServedViewer(proc, grpc_url, f"http://127.0.0.1:{web_port}/?url={grpc_url}")
 
 
-#: The Rerun SDK's batches are cut at this size. Its default (2 MiB) made the daemon's memory grow
-#: by 15-25 MB per 1000 frames of the live view (a 250 kB JPEG, points, arrows, tags, curves and
-#: loads per frame), steadily over hours, in the SDK's native memory (the Python heap and the
-#: Arrow pool stay flat). At 256 KiB it grows 2.6 MB per 1000 frames, at the same CPU and .rrd
-#: size (bench/view_memory.py).
+#: The Rerun SDK's batches are cut at this size. Its default (2 MiB) grew bench/view_memory.py's
+#: memory faster (15-25 MB per 1000 frames, against 2.6 MB at 256 KiB), at the same CPU and .rrd
+#: size. Most of the daemon's growth was the .rrd footer's chunk index, though (see
+#: open_recording): without it a 7-minute soak grew +115 MB/h, against +430..+710 MB/h with it.
 VIEW_FLUSH_NUM_BYTES = 256 * 1024
 #: How long a logged item may wait in a batch: the SDK's own defaults, 0.2 s into a file and
 #: 8 ms to a viewer (live).
@@ -130,7 +130,9 @@ def open_recording(sink: Sink, rrd_path: Path | None, *, application_id: str = "
     served = None
     bp = blueprint(with_specimen=with_specimen)
     if sink == "file":
-        rec.save(rrd_path, default_blueprint=bp)
+        # No footer while it is written: the SDK would hold its index in memory all run
+        # (daemon/rrd_footer.py); it is added when the file is closed (finish_recording).
+        rec.save(rrd_path, default_blueprint=bp, write_footer=False)
     elif sink == "viewer":
         os.environ["PATH"] = str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", "")
         rec.spawn(default_blueprint=bp)
@@ -297,6 +299,16 @@ def _run_with_signals(run: Run, config_path: Path | None, signalled: list[int]) 
             signal.signal(s, h)
 
 
+def finish_recording(rrd_path: Path | None) -> None:
+    """Give a closed .rrd its footer (daemon/rrd_footer.py); say so where it cannot be."""
+    if rrd_path is None:
+        return
+    why = add_footer(rrd_path, rerun_executable())
+    if why is not None:
+        print(f"strainwatch: {rrd_path} keeps no footer ({why}); viewers read it as it is, "
+              "only random access into it is slower", file=sys.stderr, flush=True)
+
+
 def _close_view(rec, served: ServedViewer | None, rrd_path: Path, *, keep_serving: bool) -> None:
     """Flush and close the live view's stream; a served web viewer serves on until Ctrl+C
     when ``keep_serving``, then ends."""
@@ -308,6 +320,7 @@ def _close_view(rec, served: ServedViewer | None, rrd_path: Path, *, keep_servin
                   "it holds the view up to where it could be written", file=sys.stderr,
                   flush=True)
         rec.disconnect()
+        finish_recording(rrd_path)
     if served is not None and keep_serving:
         print(f"the web viewer keeps serving at {served.web_url}; press Ctrl+C to quit", flush=True)
         wait_until_interrupted(served.process)

@@ -17,7 +17,7 @@ def _input_problem(path: Path) -> str | None:
 
 def _replay(args) -> int:
     from daemon.replay import ReplayError, replay, run_specimen
-    from daemon.runner import has_display, open_recording
+    from daemon.runner import finish_recording, has_display, open_recording
     from drivers.safe_files import output_file_problem
 
     sink = "file" if args.save else ("serve" if args.serve else ("viewer" if has_display() else None))
@@ -56,6 +56,8 @@ def _replay(args) -> int:
         except KeyboardInterrupt:
             served.process.terminate()
     rec.disconnect()
+    if args.save:
+        finish_recording(Path(args.save))
     if problems:
         print(f"strainwatch: {len(problems)} problem(s) in {args.mcap} (listed above); everything "
               "else was replayed", file=sys.stderr)
