@@ -177,10 +177,11 @@ def test_stamps_bracket_the_moment_of_measurement(device):
     """Poll: the midpoint stamp is within half the round trip of the measurement. Stream: the
     stamp (receipt less the line's time on the wire) is after the measurement, by little."""
     ramp = 1000.0 if device != "imada" else 10000.0  # N/s: a printed value resolves ~1 µs..10 µs
-    src = SimulatedLoadDevice(device, poll_rate_hz=50.0, ramp=ramp, duration_s=0.7,
+    # 2 s of stream: beside 6 CPU hogs a poll device answered 8 polls in 0.7 s, not 35
+    src = SimulatedLoadDevice(device, poll_rate_hz=50.0, ramp=ramp, duration_s=2.0,
                               rate_hz=50.0, boot_s=0.2, linger_s=0.15)
     with src:
-        samples = _drain(src, limit_s=10.0)
+        samples = _drain(src, limit_s=30.0)
         rtt_median = src.round_trip_s()
         rtt_max = src._reader.round_trips.max_s() if DEVICES[device].poll else None
     assert len(samples) >= 10
