@@ -203,3 +203,22 @@ def test_fault_knobs_drop_frames_and_jitter_stamps_truthfully():
 def test_bad_camera_options_are_config_errors(kw):
     with pytest.raises(DeviceConfigError):
         SimulatedCamera(TensileTestModel(**SMALL), TestClock(0.0), **kw)
+
+
+def test_frames_overwritten_before_the_end_count_as_exposed():
+    # A reader starved across the end of the test (as beside CPU hogs): the frames it missed
+    # were exposed and lost behind, and the counts still add up when EndOfStream comes.
+    model = TensileTestModel(**SMALL, duration_s=0.4)
+    SimulatedCamera(model, TestClock(0.0)).prepare()
+    clock = TestClock.start_now(1.0, lead_s=0.1)
+    delivered = 0
+    with SimulatedCamera(model, clock, fps=50.0) as cam:
+        with pytest.raises(EndOfStream):
+            while True:
+                assert cam.read(timeout=1.0) is not None
+                delivered += 1
+                if delivered == 5:
+                    time.sleep(model.end_s + 0.5)  # the test ends while the reader sleeps
+        info = cam.describe()
+    assert info["frames_dropped_behind"] > 0
+    assert info["frames_exposed"] == delivered + info["frames_dropped_behind"] + info["frames_dropped_fault"]

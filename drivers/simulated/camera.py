@@ -492,6 +492,9 @@ class SimulatedCamera(Camera):
             if latest > k:  # behind: frames between were exposed and overwritten, never delivered
                 self.frames_dropped_behind += latest - k
                 self._count_lost(FrameLoss.BEHIND, latest - k)
+                # they count as exposed now, even if the test ends before the next one (a
+                # starved reader's last read): exposed = delivered + dropped, always
+                self.frames_exposed = max(self.frames_exposed, latest)
                 k = latest
             capture = self._due(k)
             if self.jitter_s > 0:
