@@ -31,6 +31,7 @@ from . import reseeding as _rs
 from . import shape_choice as _sc
 from .icgn_reference import subset_statistics
 from .interpolation import PAD, node_gradients, prepare_image, spline_image
+from .patches import MAX_SHARED_PATCH, group_patches, kept_part
 from .point_status import PointStatus  # noqa: F401  (public here since the start)
 from .reseeding import _index_v, shift_params  # noqa: F401  (public here since the start)
 
@@ -187,8 +188,7 @@ class SubsetTracker:
         ref = np.asarray(reference)
         if ref.ndim == 3 and ref.shape[2] == 1:
             ref = ref[:, :, 0]
-        prepared = prepare_image(ref, prefilter_sigma=self.prefilter_sigma)
-        F, Fx, Fy = node_gradients(spline_image(prepared, order=self.spline_order))
+        prepared, F, Fx, Fy = self._reference_fields(ref)
         self.shape = prepared.shape
         if self._mask_in is None:
             M = np.ones(self.shape, dtype=np.uint8)
@@ -226,6 +226,64 @@ class SubsetTracker:
         # Change of each point's solution over the last frame, for a constant-velocity guess.
         self._velocity = np.zeros((n, self.npar))
         self._last: FrameRun | None = None
+
+    def _reference_fields(self, ref: np.ndarray):
+        """The pre-filtered reference and its spline values and gradients at every pixel (F, Fx,
+        Fy), full size. For a few points on a large frame (an extensometer's marks on 5 Mpx) only
+        the regions of their subsets are computed, each with the spline's margin, and the rest is
+        left zero (no subset reads it): 0.85 s -> a few ms per reference at 2448 x 2048. The
+        values inside differ from the whole frame's by the pre-filter's boundary error across
+        the margin (below 1e-6 of the grey levels)."""
+        rows, cols = ref.shape[:2]
+        margin = (12 if self.spline_order == 3 else 18) + int(np.ceil(4 * self.prefilter_sigma))
+        reach = self.half + 2  # a subset, and a pixel's rounding either way
+        n = len(self.points)
+        sparse = self.patch_mode is not False and 0 < n and (
+            n * (2 * (reach + margin) + 1) ** 2 < 0.25 * rows * cols)
+        if not sparse:
+            prepared = prepare_image(ref, prefilter_sigma=self.prefilter_sigma)
+            F, Fx, Fy = node_gradients(spline_image(prepared, order=self.spline_order))
+            return prepared, F, Fx, Fy
+        x, y = np.rint(self.points[:, 0]).astype(int), np.rint(self.points[:, 1]).astype(int)
+        _, spans = group_patches(x - reach - margin, y - reach - margin, x + reach + margin,
+                                  y + reach + margin, max_side=MAX_SHARED_PATCH)
+        fields = [np.zeros((rows, cols)) for _ in range(4)]
+        for gx0, gy0, gx1, gy1 in spans:
+            px0, py0 = max(int(gx0), 0), max(int(gy0), 0)
+            px1, py1 = min(int(gx1), cols - 1), min(int(gy1), rows - 1)
+            if px1 - px0 < 8 or py1 - py0 < 8:  # off the frame: its points are LOST anyway
+                continue
+            crop = prepare_image(ref[py0:py1 + 1, px0:px1 + 1], prefilter_sigma=self.prefilter_sigma)
+            parts = (crop, *node_gradients(spline_image(crop, order=self.spline_order)))
+            kept, there = kept_part((px0, py0, px1, py1), (rows, cols), margin)
+            for full, part in zip(fields, parts):
+                full[there] = part[kept]
+        return tuple(fields)
+
+    def _search_windows(self, image: np.ndarray, idx: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """``image`` pre-filtered, as float32, inside the ZNCC search windows of the points
+        ``idx`` (subset plus search radius around the prediction in ``p``, as
+        :func:`dic_core.reseeding.zncc_search` places them) and zero elsewhere."""
+        rows, cols = image.shape
+        margin = int(np.ceil(4 * self.prefilter_sigma)) + 1  # the Gaussian's reach
+        reach = self.half + self.search_radius + 2
+        out = np.zeros((rows, cols), dtype=np.float32)
+        iv = _index_v(p.shape[1])
+        pu = np.nan_to_num(p[idx, 0], nan=0.0, posinf=0.0, neginf=0.0)
+        pv = np.nan_to_num(p[idx, iv], nan=0.0, posinf=0.0, neginf=0.0)
+        x = np.rint(np.clip(self.points[idx, 0] + pu, -reach, cols + reach)).astype(int)
+        y = np.rint(np.clip(self.points[idx, 1] + pv, -reach, rows + reach)).astype(int)
+        _, spans = group_patches(x - reach - margin, y - reach - margin, x + reach + margin,
+                                  y + reach + margin, max_side=MAX_SHARED_PATCH)
+        for gx0, gy0, gx1, gy1 in spans:
+            px0, py0 = max(int(gx0), 0), max(int(gy0), 0)
+            px1, py1 = min(int(gx1), cols - 1), min(int(gy1), rows - 1)
+            if px1 < px0 or py1 < py0:
+                continue
+            crop = prepare_image(image[py0:py1 + 1, px0:px1 + 1], prefilter_sigma=self.prefilter_sigma)
+            kept, there = kept_part((px0, py0, px1, py1), (rows, cols), margin)
+            out[there] = crop[kept]
+        return out
 
     # --- tracking ----------------------------------------------------------------------------
 
@@ -306,8 +364,8 @@ class SubsetTracker:
         """No previous solution anywhere: seeds by ZNCC search, then propagation from them."""
         seeds = _rs.choose_seeds(self.points, np.flatnonzero(usable), self.seeds)
         if self.search_radius > 0:
-            found = _rs.zncc_search(self._ref32, fr.image32(), self._cx, self._cy, self.half,
-                                    self.search_radius, seeds, fr.p, self.npar)
+            found = _rs.zncc_search(self._ref32, fr.image32(seeds, fr.p), self._cx, self._cy,
+                                    self.half, self.search_radius, seeds, fr.p, self.npar)
         else:
             found = np.ones(len(seeds), dtype=bool)
         active = np.zeros(len(self.points), dtype=bool)
@@ -360,7 +418,7 @@ class SubsetTracker:
             if not idx.size:
                 return
         p[idx] = guess[idx]
-        found = _rs.zncc_search(self._ref32, fr.image32(), self._cx, self._cy, self.half,
+        found = _rs.zncc_search(self._ref32, fr.image32(idx, p), self._cx, self._cy, self.half,
                                 self.search_radius, idx, p, self.npar)
         retry = np.zeros(len(self.points), dtype=bool)
         retry[idx[found]] = True
@@ -411,7 +469,10 @@ class SubsetTracker:
     # --- interpolation patches ----------------------------------------------------------------
 
     def _patches(self, img: np.ndarray, idx: np.ndarray, p: np.ndarray, slack: float):
-        """Per-point B-spline patches covering each predicted warped subset plus ``slack``."""
+        """B-spline patches covering each predicted warped subset plus ``slack``: one patch for
+        neighbouring subsets whose own patches would overlap more than they add (a gauge mark's
+        band of subsets shares one), one per subset elsewhere. Returns the patches' coefficients
+        (K, H, W), their boxes (K, 6) and each point's patch (len(idx),)."""
         rows, cols = img.shape
         # The spline pre-filter's boundary error decays as 0.268**d (0.43**d for the quintic),
         # and a Gaussian pre-filter reaches 4 sigma.
@@ -425,31 +486,32 @@ class SubsetTracker:
             p[idx, iv + 1:iv + 2] * corners[None, :, 0]
             + p[idx, iv + 2:iv + 3] * corners[None, :, 1])
         ext = slack + (0.0 if p.shape[1] == 6 else 0.25 * h)
-        x0 = np.floor(xs.min(1) - ext).astype(int)
-        x1 = np.ceil(xs.max(1) + ext).astype(int)
-        y0 = np.floor(ys.min(1) - ext).astype(int)
-        y1 = np.ceil(ys.max(1) + ext).astype(int)
-        wmax = int((x1 - x0).max()) + 2 * margin + 1
-        hmax = int((y1 - y0).max()) + 2 * margin + 1
-        C = np.zeros((len(idx), hmax + 2 * PAD, wmax + 2 * PAD))
-        box = np.zeros((len(idx), 6))
-        for n in range(len(idx)):
-            px0 = int(np.clip(x0[n] - margin, 0, cols - 1))
-            py0 = int(np.clip(y0[n] - margin, 0, rows - 1))
-            px1 = int(np.clip(px0 + wmax - 1, 0, cols - 1))
-            py1 = int(np.clip(py0 + hmax - 1, 0, rows - 1))
+        x0 = np.floor(xs.min(1) - ext).astype(int) - margin
+        x1 = np.ceil(xs.max(1) + ext).astype(int) + margin
+        y0 = np.floor(ys.min(1) - ext).astype(int) - margin
+        y1 = np.ceil(ys.max(1) + ext).astype(int) + margin
+        group, spans = group_patches(x0, y0, x1, y1, max_side=MAX_SHARED_PATCH)
+        wmax = int((spans[:, 2] - spans[:, 0]).max()) + 1
+        hmax = int((spans[:, 3] - spans[:, 1]).max()) + 1
+        C = np.zeros((len(spans), hmax + 2 * PAD, wmax + 2 * PAD))
+        box = np.zeros((len(spans), 6))
+        for g, (gx0, gy0, gx1, gy1) in enumerate(spans):
+            px0 = int(np.clip(gx0, 0, cols - 1))
+            py0 = int(np.clip(gy0, 0, rows - 1))
+            px1 = int(np.clip(gx1, 0, cols - 1))
+            py1 = int(np.clip(gy1, 0, rows - 1))
             sub = img[py0:py1 + 1, px0:px1 + 1]
             if sub.shape[0] < 8 or sub.shape[1] < 8:
-                box[n] = (px0, py0, 1.0, 1.0, 0.0, 0.0)  # empty box: the point goes global
+                box[g] = (px0, py0, 1.0, 1.0, 0.0, 0.0)  # empty box: its points go global
                 continue
             c = spline_image(sub, order=self.spline_order,
                              prefilter_sigma=self.prefilter_sigma).coefficients
-            C[n, :c.shape[0], :c.shape[1]] = c
-            box[n] = (px0, py0,
+            C[g, :c.shape[0], :c.shape[1]] = c
+            box[g] = (px0, py0,
                       px0 if px0 == 0 else px0 + margin, py0 if py0 == 0 else py0 + margin,
                       px1 if px1 == cols - 1 else px1 - margin,
                       py1 if py1 == rows - 1 else py1 - margin)
-        return C, box
+        return C, box, group
 
 
 class FrameRun:
@@ -474,6 +536,7 @@ class FrameRun:
         self.second = np.zeros(n, dtype=bool)
         self.attempted = np.zeros(n, dtype=bool)
         self._prepared: np.ndarray | None = None
+        self._image32: np.ndarray | None = None
         self._whole: np.ndarray | None = None
         usable = int(np.count_nonzero(t._ok == _k.ST_CONVERGED))
         self.use_patches = t.patch_mode is True or (
@@ -486,8 +549,16 @@ class FrameRun:
             self._prepared = prepare_image(self.image, prefilter_sigma=self.tracker.prefilter_sigma)
         return self._prepared
 
-    def image32(self) -> np.ndarray:
-        return self.prepared().astype(np.float32)
+    def image32(self, idx: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """The pre-filtered frame as float32, for the integer-pixel ZNCC search of the points
+        ``idx`` around their predictions in ``p``. With patches (a few points on a large frame)
+        only those search windows are filled, since the search reads nothing else (74 ms ->
+        ~1 ms at 2448 x 2048); else the whole frame, once per frame."""
+        if self.use_patches:
+            return self.tracker._search_windows(self.image, idx, p)
+        if self._image32 is None:
+            self._image32 = self.prepared().astype(np.float32)
+        return self._image32
 
     def _whole_spline(self):
         if self._whole is None:
@@ -513,9 +584,9 @@ class FrameRun:
         n = len(active)
         if self.use_patches:
             idx = np.flatnonzero(active)
-            C, box = self.tracker._patches(self.image, idx, self.p, slack=4.0)
+            C, box, group = self.tracker._patches(self.image, idx, self.p, slack=4.0)
             pidx = np.zeros(n, dtype=np.int64)
-            pidx[idx] = np.arange(len(idx))
+            pidx[idx] = group
             self._kernel(stats, C, pidx, box, active, p, score)
             again = active & (self.status == _k.ST_OUTSIDE_PATCH)
             if not again.any():
