@@ -1,6 +1,6 @@
-"""Peak memory of the log-reading commands on hostile logs (issue 10): decompression bombs and a
-huge frame. Each command runs in a fresh child process; its peak RSS (``ru_maxrss``) is printed
-beside the target (<= 1 GiB, no traceback).
+"""Peak memory of the log-reading commands on hostile logs (issue 10): decompression bombs and
+huge frames (PNG and raw). Each command runs in a fresh child process; its peak RSS
+(``ru_maxrss``) is printed beside the target (<= 1 GiB, no traceback).
 
     .venv/bin/python bench/hostile_memory.py            # every case
     .venv/bin/python bench/hostile_memory.py --timeout 60 --cases zstd-bomb,huge-png
@@ -15,10 +15,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+from daemon.log_images import ImageSchema  # noqa: E402
 from daemon.mcap_log import CHUNK_SIZE_LIMIT, IMAGE_TOPIC  # noqa: E402
 from hostile_files import (GIB, image_message, lz4_zeros, png_zeros,  # noqa: E402
-                           strainwatch_measured, write_bomb_log, write_log, write_run_log,
-                           zstd_zeros)
+                           raw_image_message, strainwatch_measured, write_bomb_log, write_log,
+                           write_run_log, zstd_zeros)
 
 TARGET_BYTES = GIB
 
@@ -39,6 +40,15 @@ def build(folder: Path) -> dict[str, Path]:
     cases["largest-frame"] = folder / "largest-frame.mcap"
     write_log(cases["largest-frame"], [(IMAGE_TOPIC, image_message(
         b"\x89PNG\r\n\x1a\n" + bytes((CHUNK_SIZE_LIMIT >> 20) - 1 << 20)))])
+    # raw frames: one that declares 60000 x 60000 px over 12 bytes of data, and the largest that
+    # is decoded (8192 x 7680 px, 16 bit: 120 MiB, in a chunk under the limit)
+    cases["huge-raw"] = folder / "huge-raw.mcap"
+    write_log(cases["huge-raw"], [(IMAGE_TOPIC, raw_image_message(60000, 60000, bytes(12)))] * 2,
+              image_schema=ImageSchema.RAW)
+    cases["largest-raw-frame"] = folder / "largest-raw-frame.mcap"
+    write_log(cases["largest-raw-frame"], [(IMAGE_TOPIC, raw_image_message(
+        8192, 7680, bytes(8192 * 7680 * 2), encoding="mono16", step=8192 * 2))],
+        image_schema=ImageSchema.RAW)
     return cases
 
 

@@ -62,7 +62,7 @@ tracking:
     pairs: [[0, 3]]
 
 recording:
-  image_format: png   # lossless, so the log can be re-analysed exactly
+  image_format: raw   # lossless and cheap: the pixels, zstd-compressed in the log (png: smaller, slower)
 
 display:
   jpeg_quality: 75

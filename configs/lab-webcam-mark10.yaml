@@ -40,5 +40,5 @@ tracking:
   reference_frames: 8
 
 recording:
-  image_format: png     # lossless, for re-analysis
+  image_format: raw     # lossless and cheap: the pixels, zstd-compressed (png: smaller, slower)
   segment_minutes: 30   # long tests rotate into run.mcap, run-0001.mcap, ...

@@ -251,10 +251,27 @@ class TrackingConfig(_Strict):
 
 
 class RecordingConfig(_Strict):
-    #: png is lossless (right for re-analysis); jpeg is smaller but biases DIC re-analysis.
-    image_format: Literal["png", "jpeg"] = "png"
+    #: How ``/camera/image`` keeps each frame (daemon/log_images.py): ``raw`` (the default) its
+    #: pixels as foxglove.RawImage, lossless and cheap; ``png`` lossless too, and a frame that
+    #: arrived as a PNG or JPEG file keeps that file's bytes; ``jpeg`` is smaller but biases a
+    #: DIC re-analysis. Measured here (bench/recording.py, December 2026: the recorder thread's
+    #: CPU per frame through McapRecorder, median of 7 passes of 8 speckle frames, the mcap
+    #: writer's zstd chunks at its fixed level 3; bytes per pixel of the file):
+    #:   2448 x 2048,  8 bit: raw 35 ms, 0.95 B/px;  png (zlib level 1) 140-160 ms, 0.70 B/px
+    #:   2448 x 2048, 16 bit: raw 34-38 ms, 2.0 B/px; png 406 ms, 1.83 B/px
+    #:   1280 x 800,   8 bit: raw 4.1 ms, 0.95 B/px;  png 27-28 ms, 0.70 B/px
+    #: Most of raw's cost at 5 Mpx is zstd level 3, which the Python mcap writer does not let us
+    #: change: at level 1 the same frames would cost 16 ms at the same size (the bench's
+    #: "raw zstd-1" row). The demo's frames (1280 x 800, mostly plain background) are 0.59 B/px
+    #: raw and 0.57 png, whole file.
+    image_format: Literal["raw", "png", "jpeg"] = "raw"
     jpeg_quality: int = Field(default=95, ge=10, le=100)
     chunk_size: int = Field(default=4 * 1024 * 1024, ge=64 * 1024)
+    #: Frames waiting for the recorder hold at most this many MB (5 Mpx frames: ~100, 3 s at
+    #: 30 frames/s). When the disk or the encoding cannot keep up (png of 5 Mpx frames at
+    #: 30 frames/s needs 3-4 cores), frames beyond it are not recorded, counted and said, rather
+    #: than memory growing until the system kills the run.
+    queue_mb: float = Field(default=512.0, gt=0, le=65536)
     #: Long runs rotate into segments run.mcap, run-0001.mcap, ... by size and/or age.
     segment_mb: float | None = Field(default=None, gt=1)
     segment_minutes: float | None = Field(default=None, gt=0)
@@ -294,6 +311,11 @@ class DisplayConfig(_Strict):
     grid_arrow_scale: float = Field(default=1.0, gt=0, description="displacement arrow magnification")
     #: The live view never shows a frame older than this: it skips pictures to catch up.
     max_lag_s: float = Field(default=2.0, gt=0)
+    #: At most about this many pictures a second in the live view (null: every analysed
+    #: frame's). The numbers (strain, points, load) are drawn at every frame; a person reads no
+    #: more than ~15 pictures a second, and a 5 Mpx camera at 30 frames/s would cost the view
+    #: most of a core in JPEG encoding and its .rrd ~30 MB a second (bench/live.py).
+    picture_rate_hz: float | None = Field(default=15.0, gt=0, le=1000)
 
 
 class FieldConfig(_Strict):

@@ -14,6 +14,7 @@ from typing import Callable
 
 import numpy as np
 
+from daemon.log_images import LoggedImage
 from daemon.mcap_log import (EVENTS_TOPIC, IMAGE_TOPIC, RESULTS_TOPIC, ProblemKind, ReadProblem,
                              log_time_text, read_messages)
 from daemon.replay import run_config
@@ -27,8 +28,9 @@ CSV_COLUMNS = ["frame", "test_time_s", "host_time_s", "device_time_s", "load_n",
                "points_converged", "points_total"]
 
 
-#: Image formats a frame may have (foxglove.CompressedImage ``format``) -> file extension and the
-#: bytes such a file starts with. Anything else is refused: the format names the file.
+#: Image file formats a frame is written in (a foxglove.CompressedImage frame's own ``format``; a
+#: RawImage frame becomes a lossless PNG) -> file extension and the bytes such a file starts
+#: with. Anything else is refused: the format names the file.
 IMAGE_FORMATS = {"png": ("png", (b"\x89PNG\r\n\x1a\n",)), "jpeg": ("jpg", (b"\xff\xd8\xff",)),
                  "jpg": ("jpg", (b"\xff\xd8\xff",)),
                  "tiff": ("tiff", (b"II*\x00", b"MM\x00*")), "webp": ("webp", (b"RIFF",))}
@@ -239,19 +241,20 @@ def export_run(mcap: Path, *, csv_path: Path | None = None, frames_dir: Path | N
     return counts
 
 
-def _write_frame(msg, frame: int, frames_dir: Path, root: Path, counts: ExportCounts, where: str,
-                 mcap: Path, problem: Callable[[ReadProblem], None]) -> None:
-    name = frame_file_name(frame, msg.format)
+def _write_frame(image: LoggedImage, frame: int, frames_dir: Path, root: Path,
+                 counts: ExportCounts, where: str, mcap: Path,
+                 problem: Callable[[ReadProblem], None]) -> None:
+    data, fmt = image.image_file()
+    name = frame_file_name(frame, fmt)
     if name is None:  # the format names the file: "../x" or "png/../../x" must go nowhere
         problem(ReadProblem(mcap, None, ProblemKind.BAD_MESSAGE,
-                            f"{where} has image format {msg.format[:40]!r}, not one of "
+                            f"{where} has image format {fmt[:40]!r}, not one of "
                             f"{', '.join(IMAGE_FORMATS)}", "that frame is not written"))
         return
-    data = bytes(msg.data)
-    if not data.startswith(IMAGE_FORMATS[msg.format.lower()][1]):
+    if not data.startswith(IMAGE_FORMATS[fmt.lower()][1]):
         problem(ReadProblem(mcap, None, ProblemKind.BAD_MESSAGE,
-                            f"{where} says {msg.format[:10]} but its bytes are not a "
-                            f"{msg.format[:10]} image", "that frame is not written"))
+                            f"{where} says {fmt[:10]} but its bytes are not a "
+                            f"{fmt[:10]} image", "that frame is not written"))
         return
     target = frames_dir / name
     if target.resolve().parent != root:  # defence in depth: only ever directly in frames_dir

@@ -160,13 +160,15 @@ class LiveView:
               u: np.ndarray, v: np.ndarray, status: np.ndarray,
               extensometer: ExtensometerReading | None,
               load_n: float | None, dots: list[dict] | None = None,
-              dot_pairs: list[dict] | None = None) -> None:
-        """Log one analysed frame: image, points, arrows, extensometer, strain and load-strain."""
-        self._at(test_time=test_time, frame=frame)
+              dot_pairs: list[dict] | None = None, image_width: float | None = None) -> None:
+        """Log one analysed frame: image, points, arrows, extensometer, strain and load-strain.
+        ``jpeg`` None: the numbers only (:meth:`picture` may log the image after them);
+        ``image_width``: the frame's width in px, which sizes the labels' tags."""
+        if self._image_width is None and image_width is not None:
+            self._image_width = float(image_width)
         if jpeg is not None:
-            self.rec.log("camera/image", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
-            if self._image_width is None:
-                self._image_width = _jpeg_width(jpeg)
+            self.picture(frame=frame, test_time=test_time, jpeg=jpeg)
+        self._at(test_time=test_time, frame=frame)
         tags: list[Tag] = []
         if len(points):
             current = points + np.column_stack([u, v])
@@ -204,6 +206,16 @@ class LiveView:
             log_tags(self.rec, "camera/tags", tags, image_width=self._image_width or 1280.0)
         if extensometer is not None and self.curve.due():
             self.draw_curve()
+
+    def picture(self, *, frame: int, test_time: float, jpeg: bytes,
+                width: float | None = None) -> None:
+        """Log an analysed frame's image (JPEG; ``width`` in px, else read from the JPEG) at its
+        frame's time: the live run logs it after the frame's numbers, so the strain is in the
+        stream before the picture is encoded."""
+        self._at(test_time=test_time, frame=frame)
+        self.rec.log("camera/image", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
+        if self._image_width is None:
+            self._image_width = float(width) if width is not None else _jpeg_width(jpeg)
 
     def draw_curve(self) -> None:
         """Recompute the results and redraw the curves and the results panel (at the current

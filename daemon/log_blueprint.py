@@ -1,7 +1,8 @@
 """The Rerun layout of an MCAP log: ``rerun run.mcap run.rbl`` opens it like the live view.
 
-Rerun's MCAP importer (0.41) turns ``/camera/image`` and ``/camera/overlay`` into images and
-``/log`` into a text log by itself, but the numbers of our own protobuf schemas (``/plot/load``,
+Rerun's MCAP importer (0.41) turns ``/camera/image`` and ``/camera/overlay`` into images (a
+foxglove.RawImage frame into an ``Image`` of its grey pixels, a CompressedImage into an
+``EncodedImage``) and ``/log`` into a text log by itself, but the numbers of our own protobuf schemas (``/plot/load``,
 ``/plot/strain``) only become struct components: a time series needs a *component mapping* that
 says which field is the scalar. This blueprint holds those mappings, and the layout of the live
 view. Rerun applies a blueprint to the recordings of its application id, which for an MCAP opened

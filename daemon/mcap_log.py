@@ -2,7 +2,10 @@
 
 Channels (``docs/log-schema.md`` has every field, unit and clock)
 --------
-``/camera/image``        foxglove.CompressedImage (protobuf) — every frame, PNG (lossless) or JPEG.
+``/camera/image``        every frame, in the recording's ``image_format`` (:mod:`daemon.log_images`):
+                         foxglove.RawImage (protobuf; ``raw``, the default: the pixels, mono8 or
+                         mono16 little-endian) or foxglove.CompressedImage (``png``, lossless, or
+                         ``jpeg``). One schema per file, chosen when it is opened.
 ``/load``                JSON — every raw load sample: host_time (receipt), sync_time (device clock
                          mapped onto the host clock, or the receipt stamp), device_time, load_n,
                          position_mm, raw.
@@ -48,14 +51,20 @@ from mcap_protobuf.schema import register_schema
 
 from daemon.field_messages import FieldUpdateMessage
 from daemon.log_messages import PlotLoad, PlotStrain, event_log, plot_load, plot_strain
-from daemon.log_overlay import image_annotations, image_size, overlay_from_result, overlay_png
+from daemon.log_images import ImageSchema, LoggedImage
+from daemon.chunk_level import use_fast_chunks
+from daemon.log_overlay import image_annotations, overlay_from_result, overlay_png
 from daemon.log_schemas import EVENT_SCHEMA, LOAD_SCHEMA, RESULT_SCHEMA, STATUS_SCHEMA
 from daemon.mcap_seal import LogFile, SealedLog, seal_log
+from drivers.image_files import ImageFileError
 
 # Re-exported: the limits, the problem types and McapFileError are part of this module's API.
 from daemon.mcap_read import (CHUNK_SIZE_LIMIT, MAGIC, RECORD_SIZE_LIMIT, LogMessage,  # noqa: F401
                               McapFileError, McapScan, ProblemKind, ReadProblem, log_time_text,
                               metadata_records)
+
+# chunks at zstd level 1, not the writer's 3: a 5 Mpx raw frame costs 5 ms, not 19 (chunk_level)
+use_fast_chunks()
 
 IMAGE_TOPIC = "/camera/image"
 LOAD_TOPIC = "/load"
@@ -73,8 +82,11 @@ FIELD_TOPIC = "/field"
 #: JSON channels and their schemas (daemon.log_schemas)
 JSON_SCHEMAS = {LOAD_TOPIC: LOAD_SCHEMA, RESULTS_TOPIC: RESULT_SCHEMA, EVENTS_TOPIC: EVENT_SCHEMA,
                 STATUS_TOPIC: STATUS_SCHEMA}
-#: protobuf channels and their message types, in the order they are registered
-PROTOBUF_TYPES = {IMAGE_TOPIC: CompressedImage, LOG_TOPIC: Log, ANNOTATIONS_TOPIC: ImageAnnotations,
+#: ``/camera/image``'s message type by the file's image schema (chosen when it is opened)
+IMAGE_TYPES = {schema: schema.message_type for schema in ImageSchema}
+#: the other protobuf channels and their message types, in the order they are registered (after
+#: ``/camera/image``)
+PROTOBUF_TYPES = {LOG_TOPIC: Log, ANNOTATIONS_TOPIC: ImageAnnotations,
                   OVERLAY_TOPIC: CompressedImage, PLOT_LOAD_TOPIC: PlotLoad,
                   PLOT_STRAIN_TOPIC: PlotStrain, FIELD_TOPIC: FieldUpdateMessage}
 
@@ -83,12 +95,15 @@ class McapRecorder:
     """Writes one run to an MCAP file. Not thread-safe: one writer thread owns it."""
 
     def __init__(self, path: str | Path, *, chunk_size: int = 4 * 1024 * 1024,
-                 viewer_layout: bool = True, clock_offset_s: float | None = None) -> None:
-        """``viewer_layout``: also write ``<stem>.rbl`` beside the file, the Rerun layout for
-        ``rerun run.mcap run.rbl`` (see :mod:`daemon.log_blueprint`). ``clock_offset_s``: the
-        monotonic-to-Unix offset to use (a re-analysis keeps its source run's log times); by
-        default the one measured now."""
+                 image_schema: ImageSchema = ImageSchema.RAW, viewer_layout: bool = True,
+                 clock_offset_s: float | None = None) -> None:
+        """``image_schema``: the schema of ``/camera/image`` (``ImageSchema.for_format`` of the
+        recording format); every frame written must have it. ``viewer_layout``: also write
+        ``<stem>.rbl`` beside the file, the Rerun layout for ``rerun run.mcap run.rbl`` (see
+        :mod:`daemon.log_blueprint`). ``clock_offset_s``: the monotonic-to-Unix offset to use (a
+        re-analysis keeps its source run's log times); by default the one measured now."""
         self.path = Path(path)
+        self.image_schema = image_schema
         self._file = LogFile(self.path)  # unbuffered: tell() is what the file holds
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="strainwatch")
@@ -98,8 +113,10 @@ class McapRecorder:
             "monotonic_to_unix_offset_s": repr(self.clock_offset_s),
             "note": "log_time = (host CLOCK_MONOTONIC + offset) * 1e9"})
         self._channel: dict[str, int] = {}
-        schema_ids: dict[type, int] = {}  # one schema record for both image channels
-        for topic, message_type in PROTOBUF_TYPES.items():
+        # one schema record per message type: with png or jpeg, one for both image channels;
+        # the RawImage schema only in a file whose frames are raw
+        schema_ids: dict[type, int] = {}
+        for topic, message_type in {IMAGE_TOPIC: image_schema.message_type, **PROTOBUF_TYPES}.items():
             if message_type not in schema_ids:
                 schema_ids[message_type] = register_schema(self._writer, message_type)
             self._channel[topic] = self._writer.register_channel(topic, "protobuf",
@@ -140,14 +157,20 @@ class McapRecorder:
         self._writer.add_metadata(name, {k: str(v) for k, v in data.items()})
         self.complete_offset = self._file.tell()
 
-    def _image(self, topic: str, host_time: float, encoded: bytes, fmt: str, frame_id: str) -> None:
-        msg = CompressedImage(frame_id=frame_id, data=encoded, format=fmt)
-        msg.timestamp.FromNanoseconds(self._log_ns(host_time))
-        self._add(topic, host_time, msg.SerializeToString())
+    def write_image(self, host_time: float, image: LoggedImage, *, frame_id: str = "camera") -> None:
+        """Write a frame to ``/camera/image``.
 
-    def write_image(self, host_time: float, encoded: bytes, fmt: str, *, frame_id: str = "camera") -> None:
-        self._image(IMAGE_TOPIC, host_time, encoded, fmt, frame_id)
-        self._image_size = image_size(encoded, fmt)
+        Raises
+        ------
+        ValueError
+            If ``image`` does not have the file's image schema (``image_schema``).
+        """
+        if image.schema is not self.image_schema:
+            raise ValueError(f"a {image.schema.value} frame cannot be written to {self.path}, whose "
+                             f"{IMAGE_TOPIC} channel is {self.image_schema.value} (one schema per "
+                             "file, chosen by the recording format when it was opened)")
+        self._add(IMAGE_TOPIC, host_time, image.serialized(self._log_ns(host_time), frame_id))
+        self._image_size = image.size
 
     def write_protobuf(self, topic: str, host_time: float, message) -> None:
         """Write a protobuf ``message`` (of the channel's registered type) to ``topic``."""
@@ -188,8 +211,10 @@ class McapRecorder:
         self._add(ANNOTATIONS_TOPIC, host_time,
                   image_annotations(overlay, self._log_ns(host_time)).SerializeToString())
         if self._image_size is not None:  # the frame comes first: its result is measured on it
-            self._image(OVERLAY_TOPIC, host_time, overlay_png(overlay, *self._image_size), "png",
-                        "camera")
+            msg = CompressedImage(frame_id="camera", data=overlay_png(overlay, *self._image_size),
+                                  format="png")
+            msg.timestamp.FromNanoseconds(self._log_ns(host_time))
+            self._add(OVERLAY_TOPIC, host_time, msg.SerializeToString())
 
     def sync(self, *, fsync: bool = True) -> None:
         """Close the chunk in progress and hand it to the OS (a ``kill -9`` after this loses
@@ -264,7 +289,8 @@ class LogReadWarning(UserWarning):
 #: Undecodable messages reported one by one per topic and file; the rest are counted in one line.
 _TOLD_PER_TOPIC = 3
 _JSON_TOPICS = (LOAD_TOPIC, RESULTS_TOPIC, EVENTS_TOPIC, STATUS_TOPIC)
-_IMAGE_SCHEMA = "foxglove.CompressedImage"
+_IMAGE_SCHEMAS = {schema.value: schema for schema in ImageSchema}
+_COMPRESSED = ImageSchema.COMPRESSED.value
 _SKIP = object()
 
 
@@ -286,8 +312,8 @@ class _Decoder:
             if ch.topic in _JSON_TOPICS and ch.message_encoding != "json":
                 want = "JSON"
             elif ch.topic == IMAGE_TOPIC and (ch.message_encoding != "protobuf"
-                                              or schema != _IMAGE_SCHEMA):
-                want = f"{_IMAGE_SCHEMA} (protobuf)"
+                                              or schema not in _IMAGE_SCHEMAS):
+                want = f"{' or '.join(_IMAGE_SCHEMAS)} (protobuf)"
             ok = self._channel_ok[ch.id] = want is None
             if not ok:
                 self.report(ReadProblem(self.path, lm.offset, ProblemKind.WRONG_SCHEMA,
@@ -320,14 +346,27 @@ class _Decoder:
             if lm.channel.topic in _JSON_TOPICS and not isinstance(value, dict):
                 return self._undecodable(lm, f"holds a JSON {type(value).__name__}, not an object")
             return value
-        if lm.schema is not None and lm.schema.name == _IMAGE_SCHEMA:
-            img = CompressedImage()
+        if lm.channel.topic == IMAGE_TOPIC:  # the channel fits: one of the image schemas
+            message_type = _IMAGE_SCHEMAS[lm.schema.name].message_type
+            msg = self._protobuf(lm, message_type)
+            if msg is _SKIP:
+                return msg
             try:
-                img.ParseFromString(data)
-            except (DecodeError, ValueError, RuntimeError) as err:
-                return self._undecodable(lm, f"is not a valid CompressedImage ({type(err).__name__})")
-            return img
+                return LoggedImage.from_message(msg)
+            except ImageFileError as err:
+                return self._undecodable(lm, f"is {err}")
+        if lm.schema is not None and lm.schema.name == _COMPRESSED:
+            return self._protobuf(lm, CompressedImage)
         return data
+
+    def _protobuf(self, lm: LogMessage, message_type: type) -> object:
+        msg = message_type()
+        try:
+            msg.ParseFromString(lm.message.data)
+        except (DecodeError, ValueError, RuntimeError) as err:
+            return self._undecodable(lm, f"is not a valid {message_type.__name__} "
+                                     f"({type(err).__name__})")
+        return msg
 
     def finish(self) -> None:
         for topic, n in sorted(self._bad.items()):
@@ -344,7 +383,9 @@ def read_messages(path: str | Path, topics: list[str] | None = None, *,
     """Yield ``(topic, log_time_ns, decoded)`` from a run (a file, or a folder of segments), in
     log-time order, each topic's messages in the order they were recorded (see
     :meth:`McapScan.messages`). JSON channels decode to their values (dicts on strainwatch's topics);
-    ``/camera/image`` to a foxglove CompressedImage; other channels give their bytes.
+    ``/camera/image`` to a :class:`~daemon.log_images.LoggedImage` (from a foxglove RawImage or
+    CompressedImage: ``.pixels()`` is the frame); other foxglove CompressedImage channels to
+    that message; other channels give their bytes.
 
     A damaged or hostile log is read in bounded memory (see :mod:`daemon.mcap_read`): each piece
     of damage (a cut-off end, a chunk with a bad CRC, a decompression bomb, a message that does

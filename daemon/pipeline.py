@@ -50,6 +50,7 @@ from daemon.run_recorder import RunRecorder, encode_image
 from daemon.run_summary import RunSummary, status_line, summary_text
 from daemon.run_view import ViewFeed
 from daemon.run_watch import RunWatch
+from daemon.log_images import ImageSchema
 from daemon.segments import SegmentedRecorder
 from daemon.supervision import SupervisedDevice
 from daemon.workers import END, LatestSlot, Worker, put_or_count
@@ -83,7 +84,8 @@ class Run:
         self.recorder = SegmentedRecorder(
             self.out_dir, chunk_size=rc.chunk_size,
             segment_bytes=None if rc.segment_mb is None else int(rc.segment_mb * 1e6),
-            segment_seconds=None if rc.segment_minutes is None else 60.0 * rc.segment_minutes)
+            segment_seconds=None if rc.segment_minutes is None else 60.0 * rc.segment_minutes,
+            image_schema=ImageSchema.for_format(rc.image_format))
         self.summary = RunSummary(mcap_path=self.recorder.path, expects_load=load_source is not None)
         for name, data in (metadata or {}).items():
             self.recorder.add_metadata(name, data)
@@ -127,6 +129,7 @@ class Run:
                                machine=machine, event=self.event, t_start=self.t_start)
         self.notices = self._watch.notices
         self._frame_times: collections.deque[float] = collections.deque(maxlen=2000)
+        self._frame_drop_said = -float("inf")
         #: the testing machine the daemon starts once armed (the simulated rig), or None
         self.machine = machine
         self._arming = Arming(self.measurement, self.history, config=config,
@@ -200,10 +203,7 @@ class Run:
                 if self.summary.frames_captured == 1:
                     self._say_frame_times()
                 self._frame_times.append(frame.host_time)
-                # Every frame is recorded; a full record queue means the disk cannot keep up.
-                if not put_or_count(self._record_q, RecordFrame(frame), self.summary.dropped,
-                                    "frames_not_recorded", timeout=1.0):
-                    self.event(EventKind.FAULT, "recorder", f"frame {frame.index} dropped: disk too slow")
+                self._record_frame(frame)
                 if self.camera.waits_for_reader:  # a recording: every frame analysed, none skipped
                     if not self._slot.put_when_taken(frame, stop=self.stop_event):
                         break
@@ -214,6 +214,30 @@ class Run:
                     self.stop_event.set()
         finally:
             self._slot.close()
+
+    def _record_frame(self, frame) -> None:
+        """Queue a frame for the recorder. Every frame is recorded, unless the frames waiting
+        already hold ``recording.queue_mb`` (or the queue is full) for a second: then the disk
+        or the encoding cannot keep up, and the frame is counted as not recorded and said (at
+        most one event a second), rather than memory growing without bound."""
+        item = RecordFrame(frame)
+        budget = self._recording.frame_bytes
+        if budget.take(item.nbytes, timeout=1.0):
+            if put_or_count(self._record_q, item, self.summary.dropped, "frames_not_recorded",
+                            timeout=1.0):
+                return
+            budget.give_back(item.nbytes)
+        else:
+            self.summary.dropped.add("frames_not_recorded")
+        now = time.monotonic()
+        if now - self._frame_drop_said >= 1.0:
+            self._frame_drop_said = now
+            n = self.summary.dropped.snapshot().get("frames_not_recorded", 0)
+            self.event(EventKind.FAULT, "recorder",
+                       f"frame {frame.index} not recorded ({n} so far): the recorder is "
+                       f"{budget.held / 1e6:.0f} MB behind (recording.queue_mb "
+                       f"{self.config.recording.queue_mb:g}); the disk or the "
+                       f"{self.config.recording.image_format} encoding cannot keep up")
 
     def _say_frame_times(self) -> None:
         """Where the frames' times come from, once, in the log and on the console; a time the

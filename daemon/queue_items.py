@@ -37,6 +37,11 @@ class RecordFrame:
 
     frame: Frame
 
+    @property
+    def nbytes(self) -> int:
+        """The memory it holds while queued: its pixels and the bytes it arrived in."""
+        return int(self.frame.image.nbytes) + len(self.frame.encoded or b"")
+
 
 @dataclass(frozen=True, slots=True)
 class RecordLoad:

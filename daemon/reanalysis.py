@@ -5,8 +5,9 @@ test can be measured again later with other settings — another grid, subset, s
 extensometer or calibration — without the machine. :func:`reanalyze` writes a **new run folder**
 that replay, export, report and results read like any other:
 
-- the frames, copied as they were logged (no re-encoding), each analysed in order: a recording
-  has no deadline, so none is skipped;
+- the frames, copied as they were logged (no re-encoding; raw frames stay raw, PNG or JPEG
+  frames keep their bytes), each analysed in order: a recording has no deadline, so none is
+  skipped;
 - the load samples and the test's events, copied (the events the live analysis derived — the
   tracker's and the extensometer's — are replaced by the new analysis's own);
 - at each frame the load the live run found (the same samples, the same tare), or for a frame the
@@ -46,9 +47,10 @@ from daemon.load_history import HOLD_PERIODS, LoadAtFrame, LoadMethod, interpola
 from daemon.mcap_log import (EVENTS_TOPIC, IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, McapFileError,
                              McapRecorder, ReadProblem, message_counts, metadata_records,
                              read_messages, run_files)
+from daemon.log_images import ImageSchema, LoggedImage
 from daemon.measurement import Measurement
 from drivers.base import Frame
-from drivers.image_files import ImageFileError, decode_image
+from drivers.image_files import ImageFileError
 
 __all__ = ["ReanalysisError", "ReanalysisReport", "Settings", "SourceRun", "open_source",
            "reanalyze", "settings_for"]
@@ -314,8 +316,7 @@ def _live_result(msg: dict) -> _LiveResult | None:
 class _LoggedFrame:
     file: int
     log_ns: int
-    encoded: bytes
-    fmt: str
+    image: LoggedImage
 
 
 def _read_ahead(source: SourceRun, problem: Callable[[ReadProblem], None],
@@ -329,9 +330,9 @@ def _read_ahead(source: SourceRun, problem: Callable[[ReadProblem], None],
                 if stop.is_set():
                     return
                 if topic == IMAGE_TOPIC:
-                    item: Any = _LoggedFrame(i, log_ns, bytes(msg.data), msg.format or "png")
+                    item: Any = _LoggedFrame(i, log_ns, msg)
                     try:
-                        image = decode_image(item.encoded, name=f"frame at log time {log_ns}")
+                        image = msg.pixels(name=f"frame at log time {log_ns}")
                     except ImageFileError as err:
                         image = err
                     out.put((item, image))
@@ -418,6 +419,7 @@ def reanalyze(source: SourceRun, settings: Settings, out_dir: str | Path, *,
     lock = _output_folder(out_dir)
     try:
         recorder = McapRecorder(out_dir / "run.mcap", chunk_size=settings.config.recording.chunk_size,
+                                image_schema=_frame_schema(source),
                                 clock_offset_s=source.clock_offsets[0])
         try:
             for name, data in _metadata(source, settings).items():
@@ -431,6 +433,20 @@ def reanalyze(source: SourceRun, settings: Settings, out_dir: str | Path, *,
     report.seconds = time.monotonic() - t0
     report.problems = [str(p) for p in problems]
     return report
+
+
+def _frame_schema(source: SourceRun) -> ImageSchema:
+    """The image schema of the source's first frame, that its frames are copied in (raw when
+    none can be read)."""
+    frames = read_messages(source.path, [IMAGE_TOPIC], on_problem=lambda p: None)  # told later
+    try:
+        for _topic, _log_ns, image in frames:
+            return image.schema
+    except McapFileError:  # a later segment that is not a log: the pass says so
+        pass
+    finally:
+        frames.close()
+    return ImageSchema.RAW
 
 
 def _float(text: str | None) -> float | None:
@@ -496,12 +512,16 @@ class _Pass:
         index = live.frame if live is not None else self.next_index
         self.next_index = index + 1
         host = self._host_time(f)
-        self.recorder.write_image(host, f.encoded, f.fmt)
-        if isinstance(image, ImageFileError):
+        decoded = not isinstance(image, ImageFileError)
+        if f.image.schema is self.recorder.image_schema:
+            self.recorder.write_image(host, f.image)
+        elif decoded:  # a log whose segments were recorded in other formats: its pixels, lossless
+            self.recorder.write_image(host, f.image.in_schema(self.recorder.image_schema, image))
+        if not decoded:
             self._failed(index, host, f"cannot be decoded: {image}")
         else:
             self._measure(Frame(index, host, image, device_time=None if live is None else
-                                live.device_time, encoded=f.encoded, encoded_format=f.fmt), live)
+                                live.device_time), live)
         if self.progress is not None:
             self.progress(r.frames, self.source.frames)
 

@@ -17,6 +17,7 @@ import yaml
 from daemon.config import ConfigError, RunConfig, SpecimenConfig, parse_config
 from daemon.field_replay import FieldReplay
 from daemon.live_view import LiveView
+from daemon.log_images import LoggedImage
 from daemon.mcap_log import (EVENTS_TOPIC, FIELD_TOPIC, IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC,
                              STATUS_TOPIC, McapFileError,
                              ProblemKind, ReadProblem, log_time_text, read_messages, read_metadata,
@@ -24,7 +25,7 @@ from daemon.mcap_log import (EVENTS_TOPIC, FIELD_TOPIC, IMAGE_TOPIC, LOAD_TOPIC,
 from daemon.pipeline import encode_image
 from dic_core.extensometer_reading import ExtensometerReading
 from dic_core.tracking import PointStatus
-from drivers.image_files import ImageFileError, decode_image
+from drivers.image_files import ImageFileError
 
 #: Frames waiting for their result (or never analysed), and results waiting for their frame:
 #: bounded, so a log whose results and frames never match cannot fill the memory.
@@ -145,24 +146,24 @@ def replay(path: Path, rec, *, jpeg_quality: int = 75, progress=None,
     view = LiveView(rec, specimen=run_specimen(path, report))
     field = FieldReplay(rec, run_config(path, report))
     counts = {IMAGE_TOPIC: 0, LOAD_TOPIC: 0, RESULTS_TOPIC: 0, EVENTS_TOPIC: 0}
-    images: dict[int, bytes] = {}
+    images: dict[int, LoggedImage] = {}
     pending: dict[int, dict] = {}
 
     def bad(log_ns: int, what: str, lost: str) -> None:
         report(ReadProblem(path, None, ProblemKind.BAD_MESSAGE,
                            f"the message at log time {log_time_text(log_ns)} {what}", lost))
 
-    def show(log_ns: int, result: dict, img_bytes: bytes | None) -> None:
+    def show(log_ns: int, result: dict, image: LoggedImage | None) -> None:
         frame, test_time = result.get("frame"), result.get("test_time")
         if isinstance(frame, bool) or not isinstance(frame, int) or not _num(test_time):
             bad(log_ns, "is a /results message without a usable frame or test_time",
                 "that frame is not shown")
             return
         jpeg = None
-        if img_bytes is not None:
+        if image is not None:
             try:
                 # grey, as recorded: a colour or alpha frame would decode to 4 x the memory
-                img = decode_image(img_bytes, name=f"frame {frame}")
+                img = image.pixels(name=f"frame {frame}")
                 jpeg = encode_image(img, "jpeg", jpeg_quality=jpeg_quality)
             except ImageFileError as err:
                 bad(log_ns, f"has an image that is not shown: {err}", "the frame is shown without it")
@@ -186,11 +187,11 @@ def replay(path: Path, rec, *, jpeg_quality: int = 75, progress=None,
         counts[topic] = counts.get(topic, 0) + 1
         if topic == IMAGE_TOPIC:
             if log_ns in pending:
-                show(log_ns, pending.pop(log_ns), bytes(msg.data))
+                show(log_ns, pending.pop(log_ns), msg)
             else:
-                images[log_ns] = bytes(msg.data)
-                while len(images) > _HELD_FRAMES or (
-                        len(images) > 1 and sum(map(len, images.values())) > _HELD_FRAME_BYTES):
+                images[log_ns] = msg
+                while len(images) > _HELD_FRAMES or (len(images) > 1 and sum(
+                        i.nbytes for i in images.values()) > _HELD_FRAME_BYTES):
                     images.pop(next(iter(images)))  # frames that were never analysed
         elif topic == RESULTS_TOPIC:
             if t_start is None and _num(msg.get("host_time")) and _num(msg.get("test_time")):

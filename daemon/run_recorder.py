@@ -15,24 +15,22 @@ from pathlib import Path
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-import cv2
-import numpy as np
-
 from daemon.config import RecordingConfig
 from daemon.events import Event, EventKind
 from daemon.field_messages import FieldUpdate
+from daemon.log_images import encode_image, recorded_image
 from daemon.mcap_log import EVENTS_TOPIC, IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, STATUS_TOPIC
 from daemon.queue_items import (EndOfRun, RecordFrame, RecordItem, RecordLoad, RecordMetadata,
                                 RecordResult, SetRecording, StatusReport, UnexpectedItem, ViewDrop,
                                 item_name, item_stamp)
 from daemon.run_summary import RunSummary
 from daemon.segments import SegmentedRecorder
-from daemon.workers import SyncPolicy, put_or_count
+from daemon.workers import ByteBudget, SyncPolicy, put_or_count
 
 if TYPE_CHECKING:
     from daemon.field_hook import FieldHook
 
-__all__ = ["RunRecorder", "encode_image"]
+__all__ = ["RunRecorder", "encode_image"]  # encode_image (daemon.log_images): run_view, run_control
 
 logger = logging.getLogger(__name__)
 
@@ -45,18 +43,6 @@ def _same_disk(path: Path | None, folder: Path) -> bool:
         return path.resolve().parent.stat().st_dev == folder.stat().st_dev and path.is_file()
     except OSError:
         return False
-
-
-def encode_image(image: np.ndarray, fmt: str, *, jpeg_quality: int = 95) -> bytes:
-    """PNG (lossless, 8 or 16 bit) or JPEG bytes of a grey image."""
-    if fmt == "png":
-        ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    else:
-        img8 = image if image.dtype == np.uint8 else (image >> 8).astype(np.uint8)
-        ok, buf = cv2.imencode(".jpg", img8, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
-    if not ok:
-        raise RuntimeError(f"OpenCV could not encode a {image.dtype} {image.shape} image as {fmt}")
-    return buf.tobytes()
 
 
 class RunRecorder:
@@ -105,6 +91,8 @@ class RunRecorder:
         self.recording_error: str | None = None
         #: the full field, whose updates it writes (set once the run has made it)
         self.field: FieldHook | None = None
+        #: the bytes of the frames queued for it (``recording.queue_mb``), given back as written
+        self.frame_bytes = ByteBudget(int(config.queue_mb * 1e6))
 
     def record(self) -> None:
         """The one thread that owns the MCAP writer. It hands the data to the OS once the oldest
@@ -117,6 +105,8 @@ class RunRecorder:
                 item = None
             if isinstance(item, EndOfRun):
                 break
+            if isinstance(item, RecordFrame):
+                self.frame_bytes.give_back(item.nbytes)  # written or not, it leaves the queue
             if item is not None:
                 if self.recording_error is None:
                     try:
@@ -192,11 +182,8 @@ class RunRecorder:
         rec, cfg = self.recorder, self.config
         match item:
             case RecordFrame(frame=f):
-                data, fmt = f.encoded, f.encoded_format
-                if data is None or (fmt == "jpeg") != (cfg.image_format == "jpeg"):
-                    data, fmt = encode_image(f.image, cfg.image_format,
-                                             jpeg_quality=cfg.jpeg_quality), cfg.image_format
-                if rec.write_image(f.host_time, data, fmt):
+                image = recorded_image(f, cfg.image_format, jpeg_quality=cfg.jpeg_quality)
+                if rec.write_image(f.host_time, image):
                     self.summary.frames_recorded += 1
                 else:
                     self.summary.frames_not_recorded_while_stopped += 1

@@ -42,6 +42,9 @@ class RunSummary:
     longest_load_gap_s: float = 0.0
     #: what the extensometer's marks went through (None: both whole in every frame)
     extensometer: str | None = None
+    #: analysed frames the live view drew without their picture to keep to
+    #: ``display.picture_rate_hz`` (by design: every frame is in the MCAP)
+    view_pictures_thinned: int = 0
 
     @property
     def restarts(self) -> int:
@@ -86,6 +89,9 @@ def summary_text(s: RunSummary, extra: dict[str, Any] | None = None) -> str:
         lines.append(f"device reconnections: {s.restarts} (the gaps are events in the log)")
     if any(s.dropped.values()):
         lines.append(f"DROPPED: {s.dropped}")
+    if s.view_pictures_thinned:
+        lines.append(f"live view: {s.view_pictures_thinned} frames drawn without their picture "
+                     "(display.picture_rate_hz; every frame is in the MCAP)")
     if s.extensometer:
         lines.append(f"EXTENSOMETER: {s.extensometer}")
     if s.last_strain is not None:

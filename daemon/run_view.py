@@ -17,8 +17,7 @@ from daemon.config import DisplayConfig
 from daemon.events import Event
 from daemon.field_messages import FieldUpdate
 from daemon.measurement import FrameMeasurement
-from daemon.queue_items import (EndOfRun, StatusReport, UnexpectedItem, ViewDrop, ViewLoad,
-                                ViewResult)
+from daemon.queue_items import EndOfRun, StatusReport, UnexpectedItem, ViewDrop, ViewLoad, ViewResult
 from daemon.run_recorder import encode_image
 from daemon.run_summary import RunSummary
 from daemon.workers import put_or_count
@@ -63,15 +62,29 @@ class ViewFeed:
         self.unexpected = unexpected
         self.queue: queue.Queue = queue.Queue(maxsize=self.QUEUE_ITEMS)
         self._pictures = threading.BoundedSemaphore(self.PICTURES_QUEUED)
+        #: the time of the last frame queued with its picture (the picture rate's clock)
+        self._last_picture_time: float | None = None
         #: the full field, whose updates it shows (set once the run has made it)
         self.field: FieldHook | None = None
 
     def offer(self, frame: Frame, result: FrameMeasurement) -> None:
         """Queue an analysed frame: with its picture while fewer than PICTURES_QUEUED wait, else
-        its numbers only (counted as ``view_images_behind``)."""
+        its numbers only (counted as ``view_images_behind``). Pictures come about
+        ``display.picture_rate_hz`` a second at most (by the frames' times); the frames between
+        give their numbers only, by design: counted apart, not as dropped."""
+        rate = self.display().picture_rate_hz
+        # 0.8 of the period: frames a camera stamps with a few ms of jitter keep an even rhythm
+        # (every other one of 30 frames/s at 15 a second), not one that slips
+        if (rate is not None and self._last_picture_time is not None
+                and 0.0 <= frame.host_time - self._last_picture_time < 0.8 / rate):
+            self.summary.view_pictures_thinned += 1
+            put_or_count(self.queue, ViewResult(None, result), self.summary.dropped, "view")
+            return
         picture = self._pictures.acquire(blocking=False)
         if not picture:
             self.summary.dropped.add("view_images_behind")
+        else:
+            self._last_picture_time = frame.host_time
         if not put_or_count(self.queue, ViewResult(frame if picture else None, result),
                             self.summary.dropped, "view") and picture:
             self._pictures.release()
@@ -108,18 +121,20 @@ class ViewFeed:
                 self.field.show(item)
             case ViewResult(frame=frame, result=r):
                 display = self.display()  # may change on SIGHUP
-                jq = display.jpeg_quality
-                jpeg = None
+                # the numbers first: the strain is in the stream before the picture is encoded
+                view.frame(frame=r.frame, test_time=r.test_time, jpeg=None,
+                           points=r.points, u=r.u, v=r.v, status=r.status,
+                           extensometer=r.extensometer, load_n=r.load_n, dots=r.dots,
+                           dot_pairs=r.dot_pairs,
+                           image_width=None if frame is None else frame.image.shape[1])
                 if frame is not None:
                     self._pictures.release()
                     # Behind by more than the bound: show the numbers, skip the picture, catch up.
                     if time.monotonic() - frame.host_time > display.max_lag_s:
                         self.summary.dropped.add("view_images_late")
                     else:
-                        jpeg = encode_image(frame.image, "jpeg", jpeg_quality=jq)
-                view.frame(frame=r.frame, test_time=r.test_time, jpeg=jpeg,
-                           points=r.points, u=r.u, v=r.v, status=r.status,
-                           extensometer=r.extensometer, load_n=r.load_n, dots=r.dots,
-                           dot_pairs=r.dot_pairs)
+                        view.picture(frame=r.frame, test_time=r.test_time,
+                                     jpeg=encode_image(frame.image, "jpeg",
+                                                       jpeg_quality=display.jpeg_quality))
             case _:
                 raise UnexpectedItem("live view", item)

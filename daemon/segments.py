@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from daemon.log_images import ImageSchema, LoggedImage
 from daemon.mcap_log import IMAGE_TOPIC, McapRecorder, segment_path
 from daemon.mcap_seal import SealedLog
 
@@ -21,9 +22,12 @@ class SegmentedRecorder:
     """Same writing interface as :class:`McapRecorder`, over a sequence of segment files."""
 
     def __init__(self, folder: Path, *, chunk_size: int, segment_bytes: int | None = None,
-                 segment_seconds: float | None = None) -> None:
+                 segment_seconds: float | None = None,
+                 image_schema: ImageSchema = ImageSchema.RAW) -> None:
         self.folder = Path(folder)
         self.chunk_size = chunk_size
+        #: the schema of every segment's /camera/image (the recording format's)
+        self.image_schema = image_schema
         self.segment_bytes = segment_bytes
         self.segment_seconds = segment_seconds
         self._metadata: list[tuple[str, dict[str, str]]] = []
@@ -50,7 +54,7 @@ class SegmentedRecorder:
         while path.exists():  # never overwrite a segment
             self._index += 1
             path = segment_path(self.folder, self._index)
-        self._current = McapRecorder(path, chunk_size=self.chunk_size)
+        self._current = McapRecorder(path, chunk_size=self.chunk_size, image_schema=self.image_schema)
         self._opened_at = time.monotonic()
         for name, data in self._metadata:
             self._current.add_metadata(name, data)
@@ -91,11 +95,11 @@ class SegmentedRecorder:
         if self._current is not None:
             self._current.add_metadata(name, data)
 
-    def write_image(self, host_time: float, encoded: bytes, fmt: str) -> bool:
+    def write_image(self, host_time: float, image: LoggedImage) -> bool:
         """False when no segment is open (recording stopped by ``ctl stop``)."""
         if self._current is None:
             return False
-        self._current.write_image(host_time, encoded, fmt)
+        self._current.write_image(host_time, image)
         self._maybe_rotate()
         return True
 

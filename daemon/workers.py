@@ -4,6 +4,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 import traceback
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -159,6 +160,33 @@ def put_or_count(q: queue.Queue, item: Any, counter: Tally, key: str, *,
         n = counter.add(key)
         logger.debug("queue full: %s dropped (%d so far)", key, n)
         return False
+
+
+class ByteBudget:
+    """The bytes a queue's items hold, kept to ``limit``: :meth:`take` waits up to ``timeout``
+    for room and says whether it got it, :meth:`give_back` returns it when the item is done. An
+    item larger than the whole budget goes through alone (an empty budget never refuses)."""
+
+    def __init__(self, limit: int) -> None:
+        self.limit = int(limit)
+        self.held = 0
+        self._cond = threading.Condition()
+
+    def take(self, n: int, *, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while self.held > 0 and self.held + n > self.limit:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(left)
+            self.held += n
+            return True
+
+    def give_back(self, n: int) -> None:
+        with self._cond:
+            self.held = max(0, self.held - n)
+            self._cond.notify_all()
 
 
 class SyncPolicy:

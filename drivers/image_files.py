@@ -266,7 +266,8 @@ def decode_image(data: bytes, *, name: str = "image", grey: bool = True,
         How the image is named in error messages (its path, or "frame 12").
     grey : bool
         True: a greyscale image (colour converted, alpha dropped), uint8 or uint16 kept.
-        False: as stored (BGR / BGRA).
+        False: as stored (BGR / BGRA). Either way an EXIF orientation is not applied (nor do
+        the camera drivers apply it).
     max_pixels : int
         Largest width x height decoded.
 
@@ -286,7 +287,10 @@ def decode_image(data: bytes, *, name: str = "image", grey: bool = True,
         raise ImageFileError(f"{name}: {header.size_text} with {header.channels} channels of "
                              f"{header.bits} bits is {decoded >> 20} MiB decoded, more than "
                              f"{MAX_DECODED_BYTES >> 20} MiB; read it as grey, or crop it")
-    flags = (cv2.IMREAD_GRAYSCALE | cv2.IMREAD_ANYDEPTH) if grey else cv2.IMREAD_UNCHANGED
+    # The pixels as stored: an EXIF orientation is not applied (IMREAD_UNCHANGED ignores it too),
+    # as the camera drivers decode their files; a logged JPEG then decodes to the frame analysed.
+    flags = (cv2.IMREAD_GRAYSCALE | cv2.IMREAD_ANYDEPTH | cv2.IMREAD_IGNORE_ORIENTATION) if grey \
+        else cv2.IMREAD_UNCHANGED
     img = cv2.imdecode(np.frombuffer(view, np.uint8), flags)
     if img is None:
         raise ImageFileError(f"{name}: the {header.format.value} data could not be decoded "

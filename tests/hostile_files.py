@@ -20,6 +20,7 @@ from pathlib import Path
 import mcap.writer
 from mcap.reader import make_reader
 
+from daemon.log_images import ImageSchema, LoggedImage
 from daemon.mcap_log import EVENTS_TOPIC, IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, McapRecorder
 
 GIB = 1 << 30
@@ -102,15 +103,17 @@ def result_payload(k: int, t: float) -> dict:
                        "v": [0.0, None], "zncc": [0.99, None], "status": ["converged", "lost"]}}
 
 
-def write_run_log(path: Path, *, frames: int = 6, image: bytes | None = None,
+def write_run_log(path: Path, *, frames: int = 6, image: bytes | LoggedImage | None = None,
                   chunk_size: int = 64 * 1024) -> dict[str, int]:
-    """A small real log (McapRecorder): frames, results, loads and events; returns the counts."""
-    rec = McapRecorder(path, chunk_size=chunk_size)
+    """A small real log (McapRecorder): frames (``image``: PNG bytes, or a LoggedImage), results,
+    loads and events; returns the counts."""
+    img = image if isinstance(image, LoggedImage) else LoggedImage.compressed(
+        image if image is not None else small_png(), "png")
+    rec = McapRecorder(path, chunk_size=chunk_size, image_schema=img.schema)
     rec.add_metadata("strainwatch.timeline", {"run_start_host_time": "100.0"})
-    img = image if image is not None else small_png()
     for k in range(frames):
         t = 100.0 + k * 0.1
-        rec.write_image(t, img, "png")
+        rec.write_image(t, img)
         for j in range(5):
             rec.write_json(LOAD_TOPIC, t + j * 0.02, {"host_time": t + j * 0.02,
                                                       "sync_time": t + j * 0.02,
@@ -183,11 +186,10 @@ def write_bomb_log(path: Path, payload: bytes, *, codec: str = "zstd",
 
 def write_log(path: Path, messages: list[tuple[str, bytes]], *,
               channels: dict[str, tuple[str, str, str]] | None = None,
-              chunk_size: int = 1 << 20) -> None:
+              chunk_size: int = 1 << 20, image_schema: ImageSchema = ImageSchema.COMPRESSED) -> None:
     """A log written with the mcap writer holding ``messages`` [(topic, data)] 0.1 s apart.
     ``channels`` maps a topic to (message encoding, schema name, schema encoding); by default
-    strainwatch's: protobuf CompressedImage for /camera/image, JSON for the others."""
-    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    strainwatch's: protobuf ``image_schema`` for /camera/image, JSON for the others."""
     from mcap.writer import Writer
     from mcap_protobuf.schema import register_schema
 
@@ -202,7 +204,7 @@ def write_log(path: Path, messages: list[tuple[str, bytes]], *,
                     enc, name, schema_enc = channels[topic]
                     sid = w.register_schema(name, schema_enc, b"{}")
                 elif topic == IMAGE_TOPIC:
-                    enc, sid = "protobuf", register_schema(w, CompressedImage)
+                    enc, sid = "protobuf", register_schema(w, image_schema.message_type)
                 else:
                     enc, sid = "json", w.register_schema(topic, "jsonschema", b"{}")
                 ids[topic] = w.register_channel(topic, enc, sid)
@@ -215,6 +217,15 @@ def image_message(data: bytes, fmt: str = "png") -> bytes:
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 
     return CompressedImage(frame_id="camera", data=data, format=fmt).SerializeToString()
+
+
+def raw_image_message(width: int, height: int, data: bytes, *, encoding: str = "mono8",
+                      step: int | None = None) -> bytes:
+    """A foxglove.RawImage message as it is given (nothing checked: it may lie)."""
+    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+
+    return RawImage(frame_id="camera", width=width, height=height, encoding=encoding,
+                    step=width if step is None else step, data=data).SerializeToString()
 
 
 def chunk_offsets(path: Path) -> list[int]:

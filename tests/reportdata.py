@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from daemon.log_images import LoggedImage
 from daemon.mcap_log import EVENTS_TOPIC, RESULTS_TOPIC, McapRecorder, segment_path
-from daemon.pipeline import encode_image
 from drivers.simulated.camera import SimulatedCamera
 from drivers.simulated.clock import TestClock
 from drivers.simulated.tensile import TensileTestModel
@@ -112,7 +112,7 @@ def write_sim_run(folder: Path, *, n_frames: int = 60, model: dict | None = None
                                                      "source": "daemon", "text": "run started"})
         host = host0 + tk / speed
         img = cam.render(float(tk), rng=cam.frame_rng(k))
-        rec.write_image(host, encode_image(img, "png"), "png")
+        rec.write_image(host, LoggedImage.from_pixels(img))
         d = m.deformation(float(tk))
         ext = {"point_a": [xa, m.axis_y], "point_b": [xb, m.axis_y], "strain": float(strain[k]),
                "status": "converged"}

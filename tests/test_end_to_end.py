@@ -138,12 +138,10 @@ def test_load_at_each_frame_matches_the_simulated_truth(demo_run):
 
 
 def test_frames_decode_to_the_simulated_image_size(demo_run):
-    import cv2
-
     log = RunLog(demo_run[0] / "run.mcap")
     img = log.messages[IMAGE_TOPIC][-1]
-    assert img.format == "png"
-    a = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert (img.format, img.encoding, img.width, img.height) == ("raw", "mono8", 1280, 800)
+    a = img.pixels()
     assert a.shape == (800, 1280) and a.dtype == np.uint8
     assert 60 < a[350:450, 300:900].mean() < 200  # the speckled gauge section, not the background
 
@@ -192,7 +190,9 @@ def _pictures_skipped(text: str) -> int:
     """Frames the live view drew without their picture, from the run's closing summary."""
     m = re.search(r"^DROPPED: (\{.*\})$", text, re.M)
     dropped = ast.literal_eval(m.group(1)) if m else {}
-    return dropped.get("view_images_late", 0) + dropped.get("view_images_behind", 0)
+    thinned = re.search(r"^live view: (\d+) frames drawn without their picture", text, re.M)
+    return (dropped.get("view_images_late", 0) + dropped.get("view_images_behind", 0)
+            + (int(thinned.group(1)) if thinned else 0))
 
 
 def test_replay_refuses_a_file_that_is_not_mcap(tmp_path):

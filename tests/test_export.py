@@ -12,6 +12,7 @@ import yaml
 
 from daemon.cli import main
 from daemon.config import bundled_config_path
+from daemon.log_images import ImageSchema, LoggedImage
 from daemon.mcap_log import EVENTS_TOPIC, RESULTS_TOPIC, McapRecorder
 from hostile_files import result_payload
 from rundata import csv_rows
@@ -29,11 +30,11 @@ def _frame_png(k: int) -> bytes:
 @pytest.fixture(scope="module")
 def run_log(tmp_path_factory):
     path = tmp_path_factory.mktemp("export") / "run.mcap"
-    rec = McapRecorder(path)
+    rec = McapRecorder(path, image_schema=ImageSchema.COMPRESSED)
     rec.add_metadata("strainwatch.run", {"config_yaml": bundled_config_path("demo").read_text()})
     for k in range(FIRST, LAST + 1):
         t = 100.0 + 0.1 * k
-        rec.write_image(t, _frame_png(k), "png")
+        rec.write_image(t, LoggedImage.compressed(_frame_png(k), "png"))
         if k in ANALYSED:
             r = result_payload(k, t)
             r["dot_pairs"] = [{"a": 0, "b": 3, "distance_mm": 50.0 + 0.01 * k, "strain": 2e-4 * k}]
@@ -82,6 +83,26 @@ def test_frame_files_carry_the_frame_number_of_the_csv(run_log, tmp_path):
         assert int(img[0, 0]) == 10 * k
     rows = csv_rows(tmp_path / "t.csv")
     assert all((frames / f"frame_{int(r['frame']):06d}.png").exists() for r in rows)
+
+
+def test_raw_frames_are_exported_as_lossless_pngs_of_their_pixels(tmp_path):
+    """A run recorded raw (the default), 8 and 16 bit: each frame file decodes to exactly the
+    recorded pixels, named by its frame number as PNG frames are."""
+    rng = np.random.default_rng(5)
+    frames = [rng.integers(0, 256, (30, 41), dtype=np.uint8) for _ in range(3)] + \
+        [rng.integers(0, 65536, (30, 41), dtype=np.uint16) for _ in range(2)]
+    path = tmp_path / "run.mcap"
+    rec = McapRecorder(path)
+    for k, img in enumerate(frames):
+        rec.write_image(100.0 + 0.1 * k, LoggedImage.from_pixels(img))
+        rec.write_json(RESULTS_TOPIC, 100.0 + 0.1 * k, result_payload(k, 100.0 + 0.1 * k))
+    rec.close()
+    assert main(["export", str(path), "--frames", str(tmp_path / "frames")]) == 0
+    assert sorted(p.name for p in (tmp_path / "frames").iterdir()) == [
+        f"frame_{k:06d}.png" for k in range(len(frames))]
+    for k, img in enumerate(frames):
+        back = cv2.imread(str(tmp_path / "frames" / f"frame_{k:06d}.png"), cv2.IMREAD_UNCHANGED)
+        assert back.dtype == img.dtype and np.array_equal(back, img)
 
 
 def test_without_a_specimen_there_is_no_stress_and_no_pair_columns(tmp_path):

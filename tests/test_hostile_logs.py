@@ -13,6 +13,7 @@ import re
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -20,9 +21,10 @@ from daemon.cli import main
 from daemon.export import export_run
 from daemon.mcap_log import (IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, ProblemKind, read_messages)
 from daemon.recover import recover
+from daemon.log_images import ImageSchema
 from hostile_files import (GIB, chunk_offsets, image_message, lz4_zeros, measure, png_zeros,
-                           result_payload, small_png, write_bomb_log, write_log, write_run_log,
-                           zstd_zeros)
+                           raw_image_message, result_payload, small_png, write_bomb_log, write_log,
+                           write_run_log, zstd_zeros)
 from rundata import csv_rows
 
 STEPS = 12  # write_bomb_log: each step one frame, five loads, one result
@@ -167,6 +169,52 @@ def test_wrong_schema_garbage_and_missing_keys_each_one_line(tmp_path, capsys):
                for p in problems)
 
 
+_GOOD_RAW = bytes(range(12))  # a 4 x 3 mono8 frame
+
+
+@pytest.mark.parametrize("message, said", [
+    (raw_image_message(4, 3, _GOOD_RAW[:10]), "10 bytes of data, not 3 rows of 4 bytes (12)"),
+    (raw_image_message(60000, 60000, _GOOD_RAW),
+     "3600 Mpx is larger than strainwatch decodes (67 Mpx)"),
+    (raw_image_message(4, 3, _GOOD_RAW, encoding="rgb8"),
+     "encoding 'rgb8' is not one of mono8, 8UC1, mono16, 16UC1"),
+    (raw_image_message(4, 3, _GOOD_RAW, step=3),
+     "a row step of 3 bytes, not a whole number of samples of at least 4 bytes"),
+    (raw_image_message(2, 3, _GOOD_RAW, encoding="mono16", step=3),
+     "a row step of 3 bytes, not a whole number of samples of at least 4 bytes"),
+    (raw_image_message(0, 3, b""), "an empty image"),
+    (b"\xff" * 40, "is not a valid RawImage (DecodeError)"),
+])
+def test_a_raw_frame_that_lies_is_one_line_and_the_good_one_is_read(tmp_path, message, said):
+    """A RawImage whose size, step or encoding do not fit its data, or that declares 3600 Mpx,
+    is an undecodable message (one line, skipped): nothing is allocated from what it declares."""
+    path = tmp_path / "lies.mcap"
+    write_log(path, [(IMAGE_TOPIC, raw_image_message(4, 3, _GOOD_RAW)), (IMAGE_TOPIC, message)],
+              image_schema=ImageSchema.RAW)
+    problems = []
+    images = [m for t, _, m in read_messages(path, [IMAGE_TOPIC], on_problem=problems.append)]
+    assert [p.kind for p in problems] == [ProblemKind.BAD_MESSAGE]
+    assert said in problems[0].detail and problems[0].detail.startswith("a /camera/image message")
+    assert len(images) == 1
+    assert images[0].pixels().tolist() == [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9, 10, 11]]
+
+
+def test_raw_frames_that_lie_are_skipped_by_export_and_replay_without_a_traceback(tmp_path, capsys):
+    msgs = [(IMAGE_TOPIC, raw_image_message(4, 3, _GOOD_RAW)),
+            (RESULTS_TOPIC, json.dumps(result_payload(0, 100.0)).encode()),
+            (IMAGE_TOPIC, raw_image_message(60000, 60000, _GOOD_RAW)),
+            (RESULTS_TOPIC, json.dumps(result_payload(1, 100.2)).encode()),
+            (IMAGE_TOPIC, raw_image_message(4, 3, _GOOD_RAW[:10]))]
+    path = tmp_path / "lies.mcap"
+    write_log(path, msgs, image_schema=ImageSchema.RAW)
+    rc, out, err = _cli(capsys, "export", path, "--frames", tmp_path / "frames")
+    assert rc == 1 and "Traceback" not in err
+    assert "3600 Mpx" in err and "10 bytes of data" in err
+    assert sorted(p.name for p in (tmp_path / "frames").iterdir()) == ["frame_000000.png"]
+    rc, out, err = _cli(capsys, "replay", path, "--save", tmp_path / "lies.rrd")
+    assert rc == 1 and "Traceback" not in err and "3600 Mpx" in err
+
+
 def test_an_image_format_cannot_write_outside_the_frames_folder(tmp_path, capsys):
     png = small_png()
     msgs = [(IMAGE_TOPIC, image_message(png, fmt)) for fmt in
@@ -242,14 +290,15 @@ def test_lagging_results_are_merged_in_log_time_each_topic_as_recorded(tmp_path)
     """Results written 2 s after their frames (ten chunks later) come back in log-time order;
     a topic whose own stamps go back (a load sample stamped before the one before it) keeps the
     order it was recorded in."""
+    from daemon.log_images import LoggedImage
     from daemon.mcap_log import McapRecorder
 
     path = tmp_path / "lag.mcap"
     rec = McapRecorder(path, chunk_size=64 * 1024)
-    frame = bytes(range(256)) * 120  # 30 KB
+    frame = LoggedImage.from_pixels(np.tile(np.arange(256, dtype=np.uint8), (120, 1)))  # 30 KB
     for k in range(200):
         t = 100 + k * 0.1
-        rec.write_image(t, frame, "png")
+        rec.write_image(t, frame)
         for j in range(5):
             back = -0.03 if (k, j) == (50, 3) else 0.0  # one sample stamped out of order
             rec.write_json(LOAD_TOPIC, t + j * 0.02 + back, {"host_time": t, "load_n": 5 * k + j})

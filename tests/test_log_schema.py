@@ -245,15 +245,30 @@ def test_the_annotations_draw_the_results_on_their_image(demo):
         assert texts[1:] == [str(d["id"]) for d in dots] == ["0", "1", "2", "3"]
 
 
+def test_the_frames_are_raw_grey_pixels_of_the_simulated_camera(demo):
+    """The default recording: foxglove.RawImage, mono8, rows of width bytes, stamped with their
+    log time; the pixels are the simulated camera's (the speckled gauge section)."""
+    assert demo.schemas["/camera/image"][:2] == ("foxglove.RawImage", "protobuf")
+    assert demo.schemas["/camera/overlay"][:2] == ("foxglove.CompressedImage", "protobuf")
+    frames = demo.messages["/camera/image"]
+    assert len(frames) == FRAMES
+    for m in frames:
+        v = m.value
+        assert (v.width, v.height, v.encoding, v.step, v.frame_id) == (1280, 800, "mono8", 1280, "camera")
+        assert len(v.data) == v.step * v.height and v.timestamp.ToNanoseconds() == m.log_ns
+    pixels = np.frombuffer(frames[-1].value.data, np.uint8).reshape(800, 1280)
+    assert 60 < pixels[350:450, 300:900].mean() < 200 and pixels[350:450, 300:900].std() > 20
+
+
 def test_the_overlay_is_a_transparent_png_of_the_frame_with_the_drawing(demo):
     images = {m.log_ns: m.value for m in demo.messages["/camera/image"]}
     overlays = demo.messages["/camera/overlay"]
     assert len(overlays) == len(demo.messages["/results"])
     for r, o in zip(demo.messages["/results"][-3:], overlays[-3:]):
         assert o.log_ns == r.log_ns and o.value.format == "png" and o.value.frame_id == "camera"
-        frame = cv2.imdecode(np.frombuffer(images[r.log_ns].data, np.uint8), cv2.IMREAD_UNCHANGED)
+        frame = images[r.log_ns]  # a RawImage
         bgra = cv2.imdecode(np.frombuffer(o.value.data, np.uint8), cv2.IMREAD_UNCHANGED)
-        assert bgra.shape == (*frame.shape[:2], 4)
+        assert bgra.shape == (frame.height, frame.width, 4)
         alpha = bgra[..., 3]
         assert 0 < np.count_nonzero(alpha) < 0.05 * alpha.size  # a drawing, not a picture
         assert len(o.value.data) < 20_000
@@ -288,10 +303,18 @@ def _rerun_columns(path: Path) -> dict[str, dict[str, list]]:
 
 
 def test_rerun_opens_the_images_the_events_and_the_numbers(demo):
+    from rerun.encodings import ChannelDatatype, ColorModel
+
     cols = _rerun_columns(demo.path)
-    for entity in ("/camera/image", "/camera/overlay"):
-        assert len(cols[entity]["EncodedImage:blob"]) == len(demo.messages[entity])
-        assert set(sum(cols[entity]["EncodedImage:media_type"], [])) == {"image/png"}
+    # the frames (RawImage) become Images: their pixels as recorded, 8-bit grey (L, U8)
+    frames, image = demo.messages["/camera/image"], cols["/camera/image"]
+    assert "EncodedImage:blob" not in image
+    assert [bytes(b[0]) for b in image["Image:buffer"]] == [m.value.data for m in frames]
+    assert {(f[0]["width"], f[0]["height"], f[0]["color_model"], f[0]["channel_datatype"])
+            for f in image["Image:format"]} == {(1280, 800, ColorModel.L.value, ChannelDatatype.U8.value)}
+    # the overlay (CompressedImage, PNG) an EncodedImage
+    assert len(cols["/camera/overlay"]["EncodedImage:blob"]) == len(demo.messages["/camera/overlay"])
+    assert set(sum(cols["/camera/overlay"]["EncodedImage:media_type"], [])) == {"image/png"}
     # the overlay lies in the image's coordinate frame: one 2D space
     assert set(sum(cols["/camera/overlay"]["CoordinateFrame:frame"], [])) == \
         set(sum(cols["/camera/image"]["CoordinateFrame:frame"], []))
@@ -427,3 +450,7 @@ def test_a_second_reader_in_typescript_decodes_every_channel_alike(demo, ts_read
     for topic in ("/camera/image", "/camera/overlay"):
         assert [m["value"]["data"]["bytes"] for m in topics[topic]["messages"]] == \
             [len(m.value.data) for m in demo.messages[topic]]
+    assert [tuple(m["value"][k] for k in ("width", "height", "encoding", "step"))
+            for m in topics["/camera/image"]["messages"]] == \
+        [(m.value.width, m.value.height, m.value.encoding, m.value.step)
+         for m in demo.messages["/camera/image"]]

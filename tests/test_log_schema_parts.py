@@ -8,13 +8,16 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from mcap.reader import make_reader
 
 from daemon.log_blueprint import write_layout
 from daemon.log_messages import PlotStrain, event_log, plot_load, plot_strain
 from daemon.log_overlay import (EXTENSOMETER_COLOUR, image_annotations, image_size, overlay_from_result,
                                 overlay_png, palette_png)
-from daemon.mcap_log import JSON_SCHEMAS, PROTOBUF_TYPES, RESULTS_TOPIC, McapRecorder
+from daemon.log_images import LoggedImage
+from daemon.mcap_log import (IMAGE_TOPIC, IMAGE_TYPES, JSON_SCHEMAS, PROTOBUF_TYPES, RESULTS_TOPIC,
+                             McapRecorder)
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "log-schema.md"
 
@@ -96,7 +99,7 @@ def test_event_levels_follow_the_kind():
 def test_an_overlay_needs_its_frame_first_and_a_layout_failure_loses_nothing(tmp_path):
     rec = McapRecorder(tmp_path / "run.mcap", viewer_layout=False)
     rec.write_json(RESULTS_TOPIC, 1.0, RESULT)  # no frame yet: annotations, but no overlay
-    rec.write_image(2.0, cv2.imencode(".png", np.zeros((60, 100), np.uint8))[1].tobytes(), "png")
+    rec.write_image(2.0, LoggedImage.from_pixels(np.zeros((60, 100), np.uint8)))  # its size: 100 x 60
     rec.write_json(RESULTS_TOPIC, 2.0, RESULT)
     rec.close()
     assert not (tmp_path / "run.rbl").exists()
@@ -104,6 +107,10 @@ def test_an_overlay_needs_its_frame_first_and_a_layout_failure_loses_nothing(tmp
         stats = make_reader(f).get_summary()
     counts = {stats.channels[c].topic: n for c, n in stats.statistics.channel_message_counts.items()}
     assert counts["/camera/annotations"] == 2 and counts["/camera/overlay"] == 1
+    with open(tmp_path / "run.mcap", "rb") as f:
+        (overlay,) = [m for _, ch, m in make_reader(f).iter_messages() if ch.topic == "/camera/overlay"]
+    png = CompressedImage.FromString(overlay.data).data
+    assert cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED).shape == (60, 100, 4)
     assert write_layout(tmp_path / "gone" / "run.mcap") is None  # no folder: no layout, no error
     assert write_layout(tmp_path / "run.mcap") == tmp_path / "run.rbl"
 
@@ -123,7 +130,8 @@ def test_the_schema_reference_names_every_field_and_channel():
     for topic, schema in JSON_SCHEMAS.items():
         assert f"`{topic}`" in text and schema["title"] in text
         assert not _paths(schema) - named, f"{topic}: {_paths(schema) - named} not in {DOC.name}"
-    for topic, message_type in PROTOBUF_TYPES.items():
+    for topic, message_type in [*((IMAGE_TOPIC, t) for t in IMAGE_TYPES.values()),
+                                *PROTOBUF_TYPES.items()]:
         assert f"`{topic}`" in text and message_type.DESCRIPTOR.full_name in text
         if message_type.DESCRIPTOR.full_name.startswith("strainwatch."):
             assert {f.name for f in message_type.DESCRIPTOR.fields} <= named

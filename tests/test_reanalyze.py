@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 import yaml
 
+from daemon.log_images import ImageSchema, LoggedImage
 from daemon.mcap_log import (EVENTS_TOPIC, IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, McapRecorder,
                              read_messages)
 from daemon.report.content import _reanalysis_fields
@@ -55,8 +56,9 @@ def test_the_runs_own_settings_give_the_live_results_exactly(source, tmp_path):
            "strain" in done.stdout
     assert "frames/s" in done.stderr  # the progress line
     live, new = RunLog(source / "run.mcap"), RunLog(tmp_path / "new" / "run.mcap")
-    # every frame copied as it was logged, at the same log time
-    assert [m.data for m in new.messages[IMAGE_TOPIC]] == [m.data for m in live.messages[IMAGE_TOPIC]]
+    # every frame copied as it was logged (raw, the default: the pixels), at the same log time
+    assert {m.schema for m in live.messages[IMAGE_TOPIC]} == {ImageSchema.RAW}
+    assert new.messages[IMAGE_TOPIC] == live.messages[IMAGE_TOPIC]
     assert new.log_times[IMAGE_TOPIC] == live.log_times[IMAGE_TOPIC]
     assert new.messages[LOAD_TOPIC] == live.messages[LOAD_TOPIC]
     # the results: the same numbers, to the last digit the log holds
@@ -116,10 +118,12 @@ def test_twice_the_same_output(source, tmp_path):
 
 def _copy_log(src: Path, dst: Path, *, results: bool = True, damage_frame: int | None = None) -> None:
     """A copy of a run's log written with strainwatch's recorder: without its results (frames
-    the live run did not analyse), or with one frame's bytes damaged."""
+    the live run did not analyse), or as PNG frames with one frame's PNG bytes damaged (a raw
+    frame's pixels have no structure to damage: a wrong size is not read at all)."""
     offset = float(RunLog(src).metadata["strainwatch.clock"]["monotonic_to_unix_offset_s"])
     meta = RunLog(src).metadata
-    rec = McapRecorder(dst, clock_offset_s=offset, viewer_layout=False)
+    schema = ImageSchema.RAW if damage_frame is None else ImageSchema.COMPRESSED
+    rec = McapRecorder(dst, clock_offset_s=offset, viewer_layout=False, image_schema=schema)
     for name in ("strainwatch.run", "strainwatch.timeline"):
         rec.add_metadata(name, meta[name])
     k = 0
@@ -127,10 +131,11 @@ def _copy_log(src: Path, dst: Path, *, results: bool = True, damage_frame: int |
                                                   EVENTS_TOPIC]):
         host = log_ns / 1e9 - offset
         if topic == IMAGE_TOPIC:
-            data = bytes(msg.data)
+            assert msg.schema is ImageSchema.RAW  # the live run's: raw, the default
+            image = msg.in_schema(schema, msg.pixels())
             if k == damage_frame:
-                data = data[:40] + bytes(len(data) - 40)
-            rec.write_image(host, data, msg.format)
+                image = LoggedImage.compressed(image.data[:40] + bytes(len(image.data) - 40), "png")
+            rec.write_image(host, image)
             k += 1
         elif topic != RESULTS_TOPIC or results:
             rec.write_json(topic, msg.get("host_time", host), msg)
@@ -163,6 +168,12 @@ def test_a_damaged_frame_is_said_and_the_rest_analysed(source, tmp_path):
     assert len(errors) == 1 and errors[0].startswith("frame 20 not analysed: cannot be decoded")
     assert 20 not in [r["frame"] for r in new.messages[RESULTS_TOPIC]]
     assert new.counts[IMAGE_TOPIC] == FRAMES  # the frame is kept as it was logged
+    # a PNG-recorded run is copied as PNG, byte for byte; its results are the raw run's
+    frames = RunLog(damaged).messages[IMAGE_TOPIC]
+    assert {m.schema for m in new.messages[IMAGE_TOPIC]} == {ImageSchema.COMPRESSED}
+    assert [m.data for m in new.messages[IMAGE_TOPIC]] == [m.data for m in frames]
+    live = {r["frame"]: r for r in RunLog(source / "run.mcap").messages[RESULTS_TOPIC]}
+    assert all(r == live[r["frame"]] for r in new.messages[RESULTS_TOPIC] if r["frame"] < 20)
 
 
 def test_mistakes_are_refused_with_the_fix(source, tmp_path):

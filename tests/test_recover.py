@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from daemon.log_images import ImageSchema, LoggedImage
 from daemon.mcap_log import LOAD_TOPIC, McapRecorder, read_messages
 from daemon.recover import RecoverError, recover
 from daemon.workers import SyncPolicy
@@ -22,13 +23,13 @@ from rundata import close_pipes, RunLog, demo_config, printed_count, strainwatch
 
 
 def _write_log(path, n_loads=400, sync_every=50):
-    rec = McapRecorder(path, chunk_size=1 << 20)
+    rec = McapRecorder(path, chunk_size=1 << 20, image_schema=ImageSchema.COMPRESSED)
     t0 = time.monotonic()
     for k in range(n_loads):
         rec.write_json(LOAD_TOPIC, t0 + k * 0.01, {"host_time": t0 + k * 0.01, "load_n": float(k),
                                                     "raw": "x" * 40})
         if k % 20 == 0:
-            rec.write_image(t0 + k * 0.01, os.urandom(3000), "png")
+            rec.write_image(t0 + k * 0.01, LoggedImage.compressed(os.urandom(3000), "png"))
         if (k + 1) % sync_every == 0:
             rec.sync()
     rec.close()
@@ -71,6 +72,8 @@ def test_recover_refuses_what_is_not_mcap(tmp_path):
 
 _WRITER = textwrap.dedent("""
     import sys, time
+    import numpy as np
+    from daemon.log_images import LoggedImage
     from daemon.mcap_log import LOAD_TOPIC, IMAGE_TOPIC, McapRecorder
     rec = McapRecorder(sys.argv[1])
     print(rec.clock_offset_s, flush=True)
@@ -79,7 +82,7 @@ _WRITER = textwrap.dedent("""
         t = time.monotonic()
         rec.write_json(LOAD_TOPIC, t, {"host_time": t, "load_n": 1.0, "raw": "t=1 F=1N"})
         if int(t * 200) % 20 == 0:
-            rec.write_image(t, bytes(2000), "png")
+            rec.write_image(t, LoggedImage.from_pixels(np.zeros((40, 50), np.uint8)))
         if t - last_sync >= 1.0:
             rec.sync()
             last_sync = t

@@ -18,7 +18,8 @@ import yaml
 from daemon.config import ConfigError, RunConfig, parse_config
 from daemon.mcap_log import (EVENTS_TOPIC, IMAGE_TOPIC, RESULTS_TOPIC, McapFileError, ReadProblem,
                              read_messages, read_metadata, run_files)
-from drivers.image_files import ImageFileError, decode_image
+from daemon.log_images import LoggedImage
+from drivers.image_files import ImageFileError
 
 
 class ReportError(ValueError):
@@ -197,11 +198,11 @@ def read_run(path: str | Path) -> RunRecord:
                      results_without_load=no_load, problems=tuple(str(p) for p in problems))
 
 
-def decode_grey(data: bytes, *, name: str = "a frame in the log") -> np.ndarray:
-    """A frame's PNG or JPEG bytes as a 2-D grey image (8 or 16 bit as stored); its size is
-    checked from the header before it is decoded (a hostile log cannot make us allocate GiBs)."""
+def frame_pixels(image: LoggedImage, *, name: str = "a frame in the log") -> np.ndarray:
+    """A logged frame (raw, PNG or JPEG) as the 2-D grey image it was analysed as (8 or 16 bit);
+    a compressed one's size is checked from its header before it is decoded."""
     try:
-        return decode_image(data, name=name, grey=True)
+        return image.pixels(name=name)
     except ImageFileError as err:
         raise ReportError(str(err)) from None
 
@@ -211,4 +212,4 @@ def iter_frames(path: str | Path, wanted: set[int]) -> Iterator[tuple[int, np.nd
     order; only those frames are decoded."""
     for _topic, log_ns, msg in read_messages(path, [IMAGE_TOPIC], on_problem=lambda p: None):
         if log_ns in wanted:  # (damage was reported once already, by read_run)
-            yield log_ns, decode_grey(bytes(msg.data), name=f"the frame at log time {log_ns}")
+            yield log_ns, frame_pixels(msg, name=f"the frame at log time {log_ns}")
