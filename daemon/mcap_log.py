@@ -96,12 +96,14 @@ class McapRecorder:
 
     def __init__(self, path: str | Path, *, chunk_size: int = 4 * 1024 * 1024,
                  image_schema: ImageSchema = ImageSchema.RAW, viewer_layout: bool = True,
-                 clock_offset_s: float | None = None) -> None:
+                 layout_in_child: bool = False, clock_offset_s: float | None = None) -> None:
         """``image_schema``: the schema of ``/camera/image`` (``ImageSchema.for_format`` of the
         recording format); every frame written must have it. ``viewer_layout``: also write
         ``<stem>.rbl`` beside the file, the Rerun layout for ``rerun run.mcap run.rbl`` (see
-        :mod:`daemon.log_blueprint`). ``clock_offset_s``: the monotonic-to-Unix offset to use (a
-        re-analysis keeps its source run's log times); by default the one measured now."""
+        :mod:`daemon.log_blueprint`); by a child process with ``layout_in_child`` (a run's
+        later segments: the Rerun SDK keeps what each layout it writes costs).
+        ``clock_offset_s``: the monotonic-to-Unix offset to use (a re-analysis keeps its source
+        run's log times); by default the one measured now."""
         self.path = Path(path)
         self.image_schema = image_schema
         self._file = LogFile(self.path)  # unbuffered: tell() is what the file holds
@@ -136,7 +138,7 @@ class McapRecorder:
         if viewer_layout:
             from daemon.log_blueprint import write_layout
 
-            write_layout(self.path)
+            write_layout(self.path, in_child=layout_in_child)
 
     def _log_ns(self, host_time: float) -> int:
         return int(round((host_time + self.clock_offset_s) * 1e9))

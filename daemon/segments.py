@@ -32,6 +32,7 @@ class SegmentedRecorder:
         self.segment_seconds = segment_seconds
         self._metadata: list[tuple[str, dict[str, str]]] = []
         self._index = 0
+        self._layouts_written = 0
         self._current: McapRecorder | None = None
         self._opened_at = 0.0
         self.closed_segments: list[Path] = []
@@ -54,7 +55,10 @@ class SegmentedRecorder:
         while path.exists():  # never overwrite a segment
             self._index += 1
             path = segment_path(self.folder, self._index)
-        self._current = McapRecorder(path, chunk_size=self.chunk_size, image_schema=self.image_schema)
+        # the first segment's layout is written here, the later ones' by child processes
+        self._current = McapRecorder(path, chunk_size=self.chunk_size, image_schema=self.image_schema,
+                                     layout_in_child=self._layouts_written > 0)
+        self._layouts_written += 1
         self._opened_at = time.monotonic()
         for name, data in self._metadata:
             self._current.add_metadata(name, data)

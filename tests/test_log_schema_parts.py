@@ -3,6 +3,7 @@ drawing of a result (malformed ones too), the plot messages, and the schema refe
 from __future__ import annotations
 
 import re
+import time
 from pathlib import Path
 
 import cv2
@@ -12,12 +13,24 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from mcap.reader import make_reader
 
 from daemon.log_blueprint import write_layout
-from daemon.log_messages import PlotStrain, event_log, plot_load, plot_strain
-from daemon.log_overlay import (EXTENSOMETER_COLOUR, image_annotations, image_size, overlay_from_result,
-                                overlay_png, palette_png)
 from daemon.log_images import LoggedImage
-from daemon.mcap_log import (IMAGE_TOPIC, IMAGE_TYPES, JSON_SCHEMAS, PROTOBUF_TYPES, RESULTS_TOPIC,
-                             McapRecorder)
+from daemon.log_messages import PlotStrain, event_log, plot_load, plot_strain
+from daemon.log_overlay import (
+    EXTENSOMETER_COLOUR,
+    image_annotations,
+    image_size,
+    overlay_from_result,
+    overlay_png,
+    palette_png,
+)
+from daemon.mcap_log import (
+    IMAGE_TOPIC,
+    IMAGE_TYPES,
+    JSON_SCHEMAS,
+    PROTOBUF_TYPES,
+    RESULTS_TOPIC,
+    McapRecorder,
+)
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "log-schema.md"
 
@@ -135,3 +148,28 @@ def test_the_schema_reference_names_every_field_and_channel():
         assert f"`{topic}`" in text and message_type.DESCRIPTOR.full_name in text
         if message_type.DESCRIPTOR.full_name.startswith("strainwatch."):
             assert {f.name for f in message_type.DESCRIPTOR.fields} <= named
+
+
+def _threads() -> int:
+    status = Path("/proc/self/status").read_text().splitlines()
+    return int(next(line for line in status if line.startswith("Threads:")).split()[1])
+
+
+def test_later_segments_get_their_layout_without_the_process_keeping_threads(tmp_path):
+    # The Rerun SDK keeps two threads per blueprint it saves, for the life of the process: a
+    # long run rotating segments grew by them. Later segments' layouts come from child processes.
+    from daemon.segments import SegmentedRecorder
+
+    rec = SegmentedRecorder(tmp_path, chunk_size=1 << 20)
+    before = _threads()
+    for _ in range(3):
+        rec.close_segment()
+        rec.open_segment()
+    rec.close_segment()
+    assert _threads() == before
+    wanted = [tmp_path / f"run-000{k}.rbl" for k in (1, 2, 3)]
+    deadline = time.monotonic() + 120
+    while not all(p.exists() and p.stat().st_size > 0 for p in wanted) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    for p in [tmp_path / "run.rbl", *wanted]:
+        assert p.read_bytes()[:4] == (tmp_path / "run.rbl").read_bytes()[:4]  # an .rrd stream
