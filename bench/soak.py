@@ -45,6 +45,16 @@ writes its .rrd without a footer and adds it when the run ends (daemon/rrd_foote
 field on (the new default): +115 MB/h after warm-up (+3.3 MB per 1000 frames; 573 -> 588 MB),
 against +430..+710 MB/h before: six times less, still not the 10 MB/h target. What is left is not
 found yet.
+
+Eighth session, the real-time soak: 60 minutes at 10 frames/s, field on, beside other work on
+~1 core (test suites, benches): +47.1 MB/h after a 10-minute warm-up (600.4 -> 633.7 MB over 50
+minutes, +1.47 MB per 1000 frames; target 10 MB/h: MISSED), and the threads grew 26 -> 48, two
+at every 5-minute segment. The Rerun SDK keeps the two threads (and some memory) of every
+blueprint it saves for the life of the process, and each segment's .rbl layout was one; RSS
+stepped up with them. Later segments' layouts are now written by child processes
+(daemon/log_blueprint.py). With that, 22 minutes beside the CI suite: threads flat at 26 through
+3 rotations, +20.8 MB/h after a 6-minute warm-up (594.4 -> 601.7 MB over 16 minutes, +0.61 MB
+per 1000 frames): halved, still MISSED; a 1-hour soak of this code is still to be run.
 """
 from __future__ import annotations
 
