@@ -115,9 +115,7 @@ class SequenceCamera(Camera):
         pass
 
     def image(self, k: int) -> np.ndarray:
-        period = 2 * (len(self.frames) - 1)
-        j = k % period
-        return self.frames[j if j < len(self.frames) else period - j]
+        return self.frames[forth_and_back(k, len(self.frames))]
 
     def _do_read(self, timeout: float) -> Frame | None:
         if self._next >= self.count:
@@ -174,10 +172,15 @@ def render_frames(width: int, height: int, n: int) -> tuple[list[np.ndarray], fl
     return frames, 0.3 * width, 0.7 * width
 
 
-def true_strain(k: int) -> float:
-    period = 2 * (DISTINCT - 1)
+def forth_and_back(k: int, n: int) -> int:
+    """Which of ``n`` distinct frames is frame ``k``: 0 .. n-1, then back down, and again."""
+    period = 2 * (n - 1)
     j = k % period
-    return STRAIN_PER_FRAME * (j if j < DISTINCT else period - j)
+    return j if j < n else period - j
+
+
+def true_strain(k: int) -> float:
+    return STRAIN_PER_FRAME * forth_and_back(k, DISTINCT)
 
 
 def run_config(width: int, height: int, xa: float, xb: float, *, fmt: str, field: bool) -> RunConfig:

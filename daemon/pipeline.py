@@ -38,26 +38,34 @@ from daemon.config import RunConfig
 from daemon.control_messages import ControlReply, ControlRequest
 from daemon.events import Event, EventKind
 from daemon.extensometer_watch import ExtensometerWatch
-from daemon.run_health import report
 from daemon.field_hook import FieldHook
 from daemon.live_view import LiveView
 from daemon.load_history import LoadHistory
+from daemon.log_images import ImageSchema
 from daemon.measurement import Measurement
-from daemon.queue_items import (RecordFrame, RecordLoad, RecordMetadata, RecordResult,
-                                SetRecording, StatusReport, UnexpectedItem, ViewLoad)
+from daemon.queue_items import (
+    RecordFrame,
+    RecordLoad,
+    RecordMetadata,
+    RecordResult,
+    SetRecording,
+    StatusReport,
+    UnexpectedItem,
+    ViewLoad,
+)
 from daemon.run_control import RunControl
-from daemon.run_recorder import RunRecorder, encode_image
+from daemon.run_health import report
+from daemon.run_recorder import RunRecorder
 from daemon.run_summary import RunSummary, status_line, summary_text
 from daemon.run_view import ViewFeed
 from daemon.run_watch import RunWatch
-from daemon.log_images import ImageSchema
 from daemon.segments import SegmentedRecorder
 from daemon.supervision import SupervisedDevice
 from daemon.workers import END, LatestSlot, Worker, put_or_count
 from drivers.base import Camera, EndOfStream, LoadSource, TestMachine
 from drivers.triggers import Observation
 
-__all__ = ["Run", "RunSummary", "encode_image", "status_line", "summary_text"]
+__all__ = ["Run", "RunSummary", "status_line", "summary_text"]
 
 logger = logging.getLogger(__name__)
 

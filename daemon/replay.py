@@ -11,18 +11,28 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-
 import yaml
 
 from daemon.config import ConfigError, RunConfig, SpecimenConfig, parse_config
 from daemon.field_replay import FieldReplay
 from daemon.live_view import LiveView
-from daemon.log_images import LoggedImage
-from daemon.mcap_log import (EVENTS_TOPIC, FIELD_TOPIC, IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC,
-                             STATUS_TOPIC, McapFileError,
-                             ProblemKind, ReadProblem, log_time_text, read_messages, read_metadata,
-                             run_files, warn_problem)
-from daemon.pipeline import encode_image
+from daemon.log_images import LoggedImage, encode_image
+from daemon.mcap_log import (
+    EVENTS_TOPIC,
+    FIELD_TOPIC,
+    IMAGE_TOPIC,
+    LOAD_TOPIC,
+    RESULTS_TOPIC,
+    STATUS_TOPIC,
+    McapFileError,
+    ProblemKind,
+    ReadProblem,
+    log_time_text,
+    read_messages,
+    read_metadata,
+    run_files,
+    warn_problem,
+)
 from dic_core.extensometer_reading import ExtensometerReading
 from dic_core.tracking import PointStatus
 from drivers.image_files import ImageFileError

@@ -14,8 +14,8 @@ from typing import Any
 
 from daemon.control_messages import ControlCommand, ControlReply, ControlRequest
 from daemon.events import EventKind
+from daemon.log_images import encode_image
 from daemon.measurement import FrameMeasurement
-from daemon.run_recorder import encode_image
 from daemon.tare_guard import StrainHistory, loading_under_way
 from drivers.base import Frame
 

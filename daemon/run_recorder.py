@@ -11,18 +11,29 @@ import logging
 import queue
 import sys
 import time
-from pathlib import Path
 from collections.abc import Callable
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from daemon.config import RecordingConfig
 from daemon.events import Event, EventKind
 from daemon.field_messages import FieldUpdate
-from daemon.log_images import encode_image, recorded_image
+from daemon.log_images import recorded_image
 from daemon.mcap_log import EVENTS_TOPIC, IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, STATUS_TOPIC
-from daemon.queue_items import (EndOfRun, RecordFrame, RecordItem, RecordLoad, RecordMetadata,
-                                RecordResult, SetRecording, StatusReport, UnexpectedItem, ViewDrop,
-                                item_name, item_stamp)
+from daemon.queue_items import (
+    EndOfRun,
+    RecordFrame,
+    RecordItem,
+    RecordLoad,
+    RecordMetadata,
+    RecordResult,
+    SetRecording,
+    StatusReport,
+    UnexpectedItem,
+    ViewDrop,
+    item_name,
+    item_stamp,
+)
 from daemon.run_summary import RunSummary
 from daemon.segments import SegmentedRecorder
 from daemon.workers import ByteBudget, SyncPolicy, put_or_count
@@ -30,7 +41,7 @@ from daemon.workers import ByteBudget, SyncPolicy, put_or_count
 if TYPE_CHECKING:
     from daemon.field_hook import FieldHook
 
-__all__ = ["RunRecorder", "encode_image"]  # encode_image (daemon.log_images): run_view, run_control
+__all__ = ["RunRecorder"]
 
 logger = logging.getLogger(__name__)
 

@@ -16,9 +16,9 @@ from typing import TYPE_CHECKING
 from daemon.config import DisplayConfig
 from daemon.events import Event
 from daemon.field_messages import FieldUpdate
+from daemon.log_images import encode_image
 from daemon.measurement import FrameMeasurement
 from daemon.queue_items import EndOfRun, StatusReport, UnexpectedItem, ViewDrop, ViewLoad, ViewResult
-from daemon.run_recorder import encode_image
 from daemon.run_summary import RunSummary
 from daemon.workers import put_or_count
 from drivers.base import Frame

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["MAX_SHARED_PATCH", "group_patches", "kept_part"]
+__all__ = ["MAX_SHARED_PATCH", "group_patches", "kept_part", "point_crops"]
 
 
 def kept_part(crop: tuple[int, int, int, int], shape: tuple[int, int], margin: int):
@@ -52,3 +52,19 @@ def group_patches(x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray
         spans.append([int(x0[n]), int(y0[n]), int(x1[n]), int(y1[n])])
         group[n] = len(spans) - 1
     return group, np.array(spans, dtype=np.int64)
+
+
+def point_crops(x: np.ndarray, y: np.ndarray, reach: int, shape: tuple[int, int], *,
+                min_side: int = 1) -> list[tuple[int, int, int, int]]:
+    """The crops of a frame of ``shape`` (rows, cols) that cover the square of half-side
+    ``reach`` around each point (``x``, ``y``: integer px), neighbours sharing one
+    (:func:`group_patches`): (x0, y0, x1, y1) inclusive, clipped to the frame; crops whose side
+    is under ``min_side`` px there (off the frame) are left out."""
+    rows, cols = shape
+    _, spans = group_patches(x - reach, y - reach, x + reach, y + reach, max_side=MAX_SHARED_PATCH)
+    out = []
+    for gx0, gy0, gx1, gy1 in spans:
+        box = (max(int(gx0), 0), max(int(gy0), 0), min(int(gx1), cols - 1), min(int(gy1), rows - 1))
+        if box[2] - box[0] + 1 >= min_side and box[3] - box[1] + 1 >= min_side:
+            out.append(box)
+    return out

@@ -31,7 +31,7 @@ from . import reseeding as _rs
 from . import shape_choice as _sc
 from .icgn_reference import subset_statistics
 from .interpolation import PAD, node_gradients, prepare_image, spline_image
-from .patches import MAX_SHARED_PATCH, group_patches, kept_part
+from .patches import MAX_SHARED_PATCH, group_patches, kept_part, point_crops
 from .point_status import PointStatus  # noqa: F401  (public here since the start)
 from .reseeding import _index_v, shift_params  # noqa: F401  (public here since the start)
 
@@ -227,6 +227,12 @@ class SubsetTracker:
         self._velocity = np.zeros((n, self.npar))
         self._last: FrameRun | None = None
 
+    def _spline_margin(self) -> int:
+        """Pixels a spline patch needs beyond what it serves: the spline pre-filter's boundary
+        error decays as 0.268**d (0.43**d for the quintic), and a Gaussian pre-filter reaches
+        4 sigma."""
+        return (12 if self.spline_order == 3 else 18) + int(np.ceil(4 * self.prefilter_sigma))
+
     def _reference_fields(self, ref: np.ndarray):
         """The pre-filtered reference and its spline values and gradients at every pixel (F, Fx,
         Fy), full size. For a few points on a large frame (an extensometer's marks on 5 Mpx) only
@@ -235,7 +241,7 @@ class SubsetTracker:
         values inside differ from the whole frame's by the pre-filter's boundary error across
         the margin (below 1e-6 of the grey levels)."""
         rows, cols = ref.shape[:2]
-        margin = (12 if self.spline_order == 3 else 18) + int(np.ceil(4 * self.prefilter_sigma))
+        margin = self._spline_margin()
         reach = self.half + 2  # a subset, and a pixel's rounding either way
         n = len(self.points)
         sparse = self.patch_mode is not False and 0 < n and (
@@ -245,17 +251,13 @@ class SubsetTracker:
             F, Fx, Fy = node_gradients(spline_image(prepared, order=self.spline_order))
             return prepared, F, Fx, Fy
         x, y = np.rint(self.points[:, 0]).astype(int), np.rint(self.points[:, 1]).astype(int)
-        _, spans = group_patches(x - reach - margin, y - reach - margin, x + reach + margin,
-                                  y + reach + margin, max_side=MAX_SHARED_PATCH)
         fields = [np.zeros((rows, cols)) for _ in range(4)]
-        for gx0, gy0, gx1, gy1 in spans:
-            px0, py0 = max(int(gx0), 0), max(int(gy0), 0)
-            px1, py1 = min(int(gx1), cols - 1), min(int(gy1), rows - 1)
-            if px1 - px0 < 8 or py1 - py0 < 8:  # off the frame: its points are LOST anyway
-                continue
+        # a crop under 9 px a side is off the frame: its points are LOST anyway
+        for box in point_crops(x, y, reach + margin, (rows, cols), min_side=9):
+            px0, py0, px1, py1 = box
             crop = prepare_image(ref[py0:py1 + 1, px0:px1 + 1], prefilter_sigma=self.prefilter_sigma)
             parts = (crop, *node_gradients(spline_image(crop, order=self.spline_order)))
-            kept, there = kept_part((px0, py0, px1, py1), (rows, cols), margin)
+            kept, there = kept_part(box, (rows, cols), margin)
             for full, part in zip(fields, parts):
                 full[there] = part[kept]
         return tuple(fields)
@@ -273,15 +275,10 @@ class SubsetTracker:
         pv = np.nan_to_num(p[idx, iv], nan=0.0, posinf=0.0, neginf=0.0)
         x = np.rint(np.clip(self.points[idx, 0] + pu, -reach, cols + reach)).astype(int)
         y = np.rint(np.clip(self.points[idx, 1] + pv, -reach, rows + reach)).astype(int)
-        _, spans = group_patches(x - reach - margin, y - reach - margin, x + reach + margin,
-                                  y + reach + margin, max_side=MAX_SHARED_PATCH)
-        for gx0, gy0, gx1, gy1 in spans:
-            px0, py0 = max(int(gx0), 0), max(int(gy0), 0)
-            px1, py1 = min(int(gx1), cols - 1), min(int(gy1), rows - 1)
-            if px1 < px0 or py1 < py0:
-                continue
+        for box in point_crops(x, y, reach + margin, (rows, cols)):
+            px0, py0, px1, py1 = box
             crop = prepare_image(image[py0:py1 + 1, px0:px1 + 1], prefilter_sigma=self.prefilter_sigma)
-            kept, there = kept_part((px0, py0, px1, py1), (rows, cols), margin)
+            kept, there = kept_part(box, (rows, cols), margin)
             out[there] = crop[kept]
         return out
 
@@ -474,9 +471,7 @@ class SubsetTracker:
         band of subsets shares one), one per subset elsewhere. Returns the patches' coefficients
         (K, H, W), their boxes (K, 6) and each point's patch (len(idx),)."""
         rows, cols = img.shape
-        # The spline pre-filter's boundary error decays as 0.268**d (0.43**d for the quintic),
-        # and a Gaussian pre-filter reaches 4 sigma.
-        margin = (12 if self.spline_order == 3 else 18) + int(np.ceil(4 * self.prefilter_sigma))
+        margin = self._spline_margin()
         h = self.half
         corners = np.array([[-h, -h], [h, -h], [-h, h], [h, h]], dtype=np.float64)
         xs = self.points[idx, 0:1] + corners[None, :, 0] + p[idx, 0:1] + (

@@ -6,10 +6,8 @@ import pytest
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from mcap.reader import make_reader
 
-from daemon.log_images import ImageSchema, LoggedImage
-from daemon.mcap_log import (EVENTS_TOPIC, IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, McapRecorder,
-                             read_messages)
-from daemon.pipeline import encode_image
+from daemon.log_images import ImageSchema, LoggedImage, encode_image
+from daemon.mcap_log import EVENTS_TOPIC, IMAGE_TOPIC, LOAD_TOPIC, RESULTS_TOPIC, McapRecorder, read_messages
 
 
 @pytest.mark.parametrize("schema", list(ImageSchema))
